@@ -1,0 +1,46 @@
+# alice — the two Quick start commands are `make run` and `make test`.
+# Every target creates .venv and installs what it needs first.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+SEEDS  ?= 5
+OUT    ?= out/table1
+
+.PHONY: run test lint typecheck pytest table1 sweep bench clean help
+
+help:
+	@echo "make run    - run the main job (Table I reproduction in simulation, $(SEEDS) seeds)"
+	@echo "make test   - run the whole test suite (lint, types, unit + integration tests)"
+	@echo "make bench  - run the benchmark scripts (numbers go in docs/BENCHMARKS.md)"
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/alice experiment table1 --seeds $(SEEDS) --out $(OUT)
+
+table1: run
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check alice tests benchmarks
+	$(VENV)/bin/ruff format --check alice tests benchmarks
+
+typecheck: $(STAMP)
+	$(VENV)/bin/mypy
+
+pytest: $(STAMP)
+	mkdir -p build
+	$(PY) -m pytest --junitxml=build/junit.xml $(PYTEST_ARGS)
+
+test: lint typecheck pytest
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_engine.py
+
+clean:
+	rm -rf $(VENV) build out .pytest_cache .mypy_cache .ruff_cache

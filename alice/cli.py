@@ -1,0 +1,70 @@
+"""The single ``alice`` command.
+
+Each sub-command lives in the module that owns it and exposes two functions:
+``build_parser(prog) -> argparse.ArgumentParser`` and ``run(args) -> int``. Modules are
+imported only when their command runs, so ``alice --help`` is instant and one broken
+sub-system cannot take the others down. User errors (``AliceError``) are printed without a
+traceback and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from typing import Protocol, cast
+
+from alice import __version__
+from alice.errors import AliceError
+
+# name -> (module, one-line help). Add a line here when a sub-system grows a command.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "experiment": ("alice.experiments.cli", "reproduce the paper's experiments (Table I, sweeps)"),
+}
+
+
+class CommandModule(Protocol):
+    def build_parser(self, prog: str) -> argparse.ArgumentParser: ...
+
+    def run(self, args: argparse.Namespace) -> int: ...
+
+
+def _usage() -> str:
+    width = max(len(name) for name in COMMANDS)
+    lines = [f"usage: alice <command> [options]   (alice {__version__})", "", "commands:"]
+    lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in sorted(COMMANDS.items())]
+    lines += ["", "Run 'alice <command> --help' for a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in {"-h", "--help", "help"}:
+        print(_usage())
+        return 0
+    if argv[0] == "--version":
+        print(f"alice {__version__}")
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(
+            f"alice: unknown command {name!r}; choose one of: {', '.join(sorted(COMMANDS))}",
+            file=sys.stderr,
+        )
+        return 2
+    module = cast(CommandModule, importlib.import_module(COMMANDS[name][0]))
+    parser = module.build_parser(f"alice {name}")
+    args = parser.parse_args(rest)
+    try:
+        return module.run(args)
+    except AliceError as exc:
+        print(f"alice {name}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"alice {name}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
