@@ -1,0 +1,1 @@
+"""The onboard service: daemon wiring, coverage worker, telemetry, control API, persistence."""
