@@ -1,0 +1,316 @@
+"""Approximation spaces and average rough coverage ν̄ (SPEC §4).
+
+Two layers:
+
+* generic set functions on any decision table — ``partition`` (indiscernibility classes
+  over chosen attribute columns), ``lower``, ``upper``, ``boundary`` — working on boolean
+  masks over the table's objects, so they can be checked on a textbook table;
+* the ethogram computation the learner needs at an episode end: ``CoverageRequest``
+  (plain, picklable data) → ``compute_nu_bar`` → ``CoverageResult``. It runs in a worker
+  process in the service and inline in the experiment engine.
+
+Rough coverage of a class by the lower approximation of the acceptable behaviours D is
+ν([x]_B, B_*D) = |[x]_B ∩ B_*D| / |B_*D|. Because the classes partition the objects and
+B_*D is a union of classes, the *literal* class average of ν equals 1 / (number of classes)
+whenever B_*D ≠ ∅ (and we define ν̄ = 0 when B_*D = ∅). Two variants depend on how good the
+behaviour was: ``OBJECTS`` averages ν over rows instead of classes, and ``INCLUSION``
+averages |[x]_B ∩ B_*D| / |[x]_B| over classes (the share of classes that lie wholly in D).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import TypeVar
+
+import numpy as np
+import numpy.typing as npt
+
+from alice.errors import AliceError, ConfigError
+from alice.learning.ethogram import N_COLUMNS, Column
+
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+FloatArray = npt.NDArray[np.float64]
+E = TypeVar("E", bound=IntEnum)
+
+
+class EthogramError(AliceError, ValueError):
+    """An ethogram handed to the coverage computation is malformed."""
+
+
+class Probe(IntEnum):
+    """Probe functions over an ethogram row (the value is the row's column index)."""
+
+    T = Column.T
+    STATE = Column.STATE
+    ACTION = Column.ACTION
+    REWARD = Column.REWARD  # binned into ``reward_bins`` equal intervals of [0, 1]
+
+
+class CoverageVariant(IntEnum):
+    """How the per-class rough coverages are averaged into ν̄."""
+
+    LITERAL = 0  # mean over classes of |[x] ∩ B_*D| / |B_*D|  (= 1/#classes when B_*D ≠ ∅)
+    OBJECTS = 1  # mean over rows of the coverage of the row's class
+    INCLUSION = 2  # mean over classes of |[x] ∩ B_*D| / |[x]|
+
+
+class ThresholdMode(IntEnum):
+    """Where the acceptability threshold of the decision d(x) = [r(x) ≥ threshold] comes from."""
+
+    EPISODE_MEAN = 0  # mean reward of this episode's rows
+    PREVIOUS_MEAN = 1  # mean reward of the previous episode's rows (this one's if none yet)
+    FIXED = 2  # a constant
+
+
+DEFAULT_PROBES: tuple[Probe, ...] = (Probe.STATE, Probe.ACTION, Probe.REWARD)
+STATE_ACTION_PROBES: tuple[Probe, ...] = (Probe.STATE, Probe.ACTION)
+
+
+def parse_enum(kind: type[E], name: str, what: str) -> E:
+    """``"objects"`` → ``CoverageVariant.OBJECTS``; an unknown name is a ``ConfigError``."""
+    try:
+        return kind[name.strip().upper()]
+    except KeyError:
+        allowed = ", ".join(m.name.lower() for m in kind)
+        raise ConfigError(f"{what}: unknown value {name!r}; allowed: {allowed}") from None
+
+
+# --------------------------------------------------------------------------- generic sets
+
+
+def partition(table: npt.ArrayLike) -> IntArray:
+    """Indiscernibility classes of the rows of ``table`` (n objects × m attributes).
+
+    Returns a class label per object, 0 .. n_classes-1, numbered in lexicographic order of
+    the attribute values. Two objects share a label iff all their attributes are equal.
+    Attributes may be numbers or strings.
+    """
+    values = np.asarray(table)
+    if values.ndim != 2:
+        raise EthogramError(
+            f"a decision table must be 2-D (objects × attributes); got {values.ndim}-D"
+        )
+    if values.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    if values.shape[1] == 0:
+        return np.zeros(values.shape[0], dtype=np.int64)
+    codes = np.empty(values.shape, dtype=np.int64)
+    for j in range(values.shape[1]):
+        codes[:, j] = np.unique(values[:, j], return_inverse=True)[1].reshape(-1)
+    labels = np.unique(codes, axis=0, return_inverse=True)[1]
+    return np.asarray(labels, dtype=np.int64).reshape(-1)
+
+
+def _class_counts(labels: IntArray, members: BoolArray) -> tuple[IntArray, IntArray]:
+    """(size of each class, members of ``members`` in each class)."""
+    n_classes = int(labels.max()) + 1 if labels.size else 0
+    sizes = np.bincount(labels, minlength=n_classes)
+    inside = np.bincount(labels, weights=members.astype(np.float64), minlength=n_classes)
+    return sizes.astype(np.int64), inside.astype(np.int64)
+
+
+def _check_members(labels: IntArray, members: npt.ArrayLike) -> BoolArray:
+    mask = np.asarray(members, dtype=np.bool_)
+    if mask.shape != labels.shape:
+        raise EthogramError(
+            f"set mask has shape {mask.shape} but the partition has {labels.shape[0]} objects"
+        )
+    return mask
+
+
+def lower(labels: IntArray, members: npt.ArrayLike) -> BoolArray:
+    """B_*X: the union of the classes wholly inside X (a mask over the objects)."""
+    mask = _check_members(labels, members)
+    sizes, inside = _class_counts(labels, mask)
+    return np.asarray((inside == sizes)[labels], dtype=np.bool_)
+
+
+def upper(labels: IntArray, members: npt.ArrayLike) -> BoolArray:
+    """B^*X: the union of the classes that meet X (a mask over the objects)."""
+    mask = _check_members(labels, members)
+    _, inside = _class_counts(labels, mask)
+    return np.asarray((inside > 0)[labels], dtype=np.bool_)
+
+
+def boundary(labels: IntArray, members: npt.ArrayLike) -> BoolArray:
+    """B^*X − B_*X: objects whose class meets X without lying inside it."""
+    return upper(labels, members) & ~lower(labels, members)
+
+
+def class_coverages(labels: IntArray, lower_mask: npt.ArrayLike) -> FloatArray:
+    """ν([x]_B, L) = |[x]_B ∩ L| / |L| for every class, L a lower approximation (all 0 if L = ∅)."""
+    mask = _check_members(labels, lower_mask)
+    _, inside = _class_counts(labels, mask)
+    total = int(mask.sum())
+    if total == 0:
+        return np.zeros(inside.shape, dtype=np.float64)
+    return np.asarray(inside / total, dtype=np.float64)
+
+
+def average_rough_coverage(
+    labels: IntArray, lower_mask: npt.ArrayLike, variant: CoverageVariant = CoverageVariant.LITERAL
+) -> float:
+    """ν̄ over a partition given B_*D as an object mask; 0 when B_*D (or the table) is empty."""
+    mask = _check_members(labels, lower_mask)
+    if labels.size == 0 or not mask.any():
+        return 0.0
+    sizes, inside = _class_counts(labels, mask)
+    coverage = inside / int(mask.sum())
+    if variant is CoverageVariant.LITERAL:
+        return float(coverage.mean())
+    if variant is CoverageVariant.OBJECTS:
+        return float(coverage[labels].mean())
+    return float((inside / sizes).mean())
+
+
+# --------------------------------------------------------------------------- the ethogram
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class CoverageRequest:
+    """Everything one ν̄ computation needs, as plain picklable data.
+
+    ``rows`` is an ethogram table (n, 4): t, state, action, reward (``BatchEthogram.rows``).
+    ``previous_mean`` is the previous episode's mean reward (``CoverageResult.mean_reward``),
+    used when ``threshold_mode`` is ``PREVIOUS_MEAN``; ``threshold_value`` when ``FIXED``.
+    """
+
+    rows: FloatArray
+    variant: CoverageVariant = CoverageVariant.LITERAL
+    probes: tuple[Probe, ...] = DEFAULT_PROBES
+    reward_bins: int = 10
+    threshold_mode: ThresholdMode = ThresholdMode.EPISODE_MEAN
+    threshold_value: float = 0.5
+    previous_mean: float | None = None
+    tag: str = field(default="")
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "rows", _checked_rows(self.rows))
+        object.__setattr__(self, "variant", CoverageVariant(self.variant))
+        object.__setattr__(self, "threshold_mode", ThresholdMode(self.threshold_mode))
+        probes = tuple(Probe(p) for p in self.probes)
+        if not probes or len(set(probes)) != len(probes):
+            raise ConfigError(
+                f"coverage probes must be a non-empty list without repeats (got {self.probes!r});"
+                f" allowed: {', '.join(p.name.lower() for p in Probe)}"
+            )
+        object.__setattr__(self, "probes", probes)
+        if isinstance(self.reward_bins, bool) or int(self.reward_bins) != self.reward_bins:
+            raise ConfigError(f"coverage reward_bins must be an integer (got {self.reward_bins!r})")
+        if self.reward_bins < 1:
+            raise ConfigError(f"coverage reward_bins must be >= 1 (got {self.reward_bins})")
+        if not math.isfinite(self.threshold_value):
+            raise ConfigError(
+                f"coverage threshold_value must be finite (got {self.threshold_value})"
+            )
+        if self.previous_mean is not None and not math.isfinite(self.previous_mean):
+            raise ConfigError(f"coverage previous_mean must be finite (got {self.previous_mean})")
+
+
+def _checked_rows(rows: npt.ArrayLike) -> FloatArray:
+    try:
+        table = np.ascontiguousarray(rows, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise EthogramError(f"ethogram rows must be numbers, shape (n, 4); {exc}") from None
+    if table.ndim != 2 or table.shape[1] != N_COLUMNS:
+        raise EthogramError(
+            f"ethogram rows must have shape (n, {N_COLUMNS}) — t, state, action, reward;"
+            f" got shape {table.shape}"
+        )
+    if not np.isfinite(table).all():
+        bad = int(np.flatnonzero(~np.isfinite(table).all(axis=1))[0])
+        raise EthogramError(f"ethogram row {bad} holds NaN or infinity: {table[bad].tolist()}")
+    discrete = table[:, [Column.T, Column.STATE, Column.ACTION]]
+    if (discrete != np.round(discrete)).any():
+        bad = int(np.flatnonzero((discrete != np.round(discrete)).any(axis=1))[0])
+        raise EthogramError(
+            f"ethogram row {bad}: t, state and action must be whole numbers,"
+            f" got {table[bad].tolist()}"
+        )
+    rewards = table[:, Column.REWARD]
+    if ((rewards < 0.0) | (rewards > 1.0)).any():
+        bad = int(np.flatnonzero((rewards < 0.0) | (rewards > 1.0))[0])
+        raise EthogramError(
+            f"ethogram row {bad}: reward must lie in [0, 1] (SPEC §2 clips it), got {rewards[bad]}"
+        )
+    return table
+
+
+@dataclass(frozen=True, slots=True)
+class CoverageResult:
+    """The outcome of one ν̄ computation (plain data; ``mean_reward`` feeds the next request).
+
+    Sizes count ethogram rows: ``n_acceptable`` = |D|, ``lower_size`` = |B_*D|,
+    ``upper_size`` = |B^*D|, ``boundary_size`` = |B^*D − B_*D|. ``lower_classes`` counts the
+    classes inside B_*D. ``mean_reward`` and ``threshold`` are None for an empty ethogram.
+    """
+
+    nu_bar: float
+    variant: CoverageVariant
+    n_rows: int
+    n_classes: int
+    n_acceptable: int
+    lower_size: int
+    lower_classes: int
+    upper_size: int
+    boundary_size: int
+    threshold: float | None
+    mean_reward: float | None
+    tag: str = ""
+
+
+def probe_values(request: CoverageRequest) -> IntArray:
+    """The (n, |B|) integer attribute table the probes give for the request's rows."""
+    rows = request.rows
+    columns = []
+    for probe in request.probes:
+        if probe is Probe.REWARD:
+            bins = np.floor(rows[:, Column.REWARD] * request.reward_bins)
+            columns.append(np.clip(bins, 0, request.reward_bins - 1))
+        else:
+            columns.append(rows[:, probe.value])
+    return np.stack(columns, axis=1).astype(np.int64)
+
+
+def decision_threshold(request: CoverageRequest) -> float | None:
+    """The threshold of d(x) = [r(x) ≥ threshold], or None when it needs rows and there are none."""
+    if request.threshold_mode is ThresholdMode.FIXED:
+        return float(request.threshold_value)
+    if request.threshold_mode is ThresholdMode.PREVIOUS_MEAN and request.previous_mean is not None:
+        return float(request.previous_mean)
+    if request.rows.shape[0] == 0:
+        return None
+    return float(request.rows[:, Column.REWARD].mean())
+
+
+def compute_nu_bar(request: CoverageRequest) -> CoverageResult:
+    """ν̄ of one episode's ethogram: partition by the probes, D by the threshold, B_*D, average."""
+    rows = request.rows
+    n_rows = int(rows.shape[0])
+    threshold = decision_threshold(request)
+    mean_reward = float(rows[:, Column.REWARD].mean()) if n_rows else None
+    if n_rows == 0 or threshold is None:
+        return CoverageResult(
+            0.0, request.variant, n_rows, 0, 0, 0, 0, 0, 0, threshold, mean_reward, request.tag
+        )
+    labels = partition(probe_values(request))
+    acceptable = rows[:, Column.REWARD] >= threshold
+    low = lower(labels, acceptable)
+    up = upper(labels, acceptable)
+    return CoverageResult(
+        nu_bar=average_rough_coverage(labels, low, request.variant),
+        variant=request.variant,
+        n_rows=n_rows,
+        n_classes=int(labels.max()) + 1,
+        n_acceptable=int(acceptable.sum()),
+        lower_size=int(low.sum()),
+        lower_classes=int(np.unique(labels[low]).size),
+        upper_size=int(up.sum()),
+        boundary_size=int((up & ~low).sum()),
+        threshold=threshold,
+        mean_reward=mean_reward,
+        tag=request.tag,
+    )
