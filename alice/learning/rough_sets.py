@@ -97,11 +97,14 @@ def partition(table: npt.ArrayLike) -> IntArray:
         return np.zeros(0, dtype=np.int64)
     if values.shape[1] == 0:
         return np.zeros(values.shape[0], dtype=np.int64)
-    codes = np.empty(values.shape, dtype=np.int64)
+    # Fold the columns in one at a time: after column j, ``key`` ranks the objects by their
+    # first j+1 attributes (lexicographically), so it always stays below n and never overflows.
+    key = np.zeros(values.shape[0], dtype=np.int64)
     for j in range(values.shape[1]):
-        codes[:, j] = np.unique(values[:, j], return_inverse=True)[1].reshape(-1)
-    labels = np.unique(codes, axis=0, return_inverse=True)[1]
-    return np.asarray(labels, dtype=np.int64).reshape(-1)
+        uniques, codes = np.unique(values[:, j], return_inverse=True)
+        combined = key * len(uniques) + codes.reshape(-1)
+        key = np.unique(combined, return_inverse=True)[1].reshape(-1).astype(np.int64)
+    return key
 
 
 def _class_counts(labels: IntArray, members: BoolArray) -> tuple[IntArray, IntArray]:
