@@ -29,9 +29,7 @@ def _feed_in_pieces(decoder: FrameDecoder, data: bytes, cuts: list[int]) -> list
     points = sorted({min(c, len(data)) for c in cuts})
     out, start = [], 0
     for point in [*points, len(data)]:
-        out += [
-            _frame(f.seq, f.type_code, f.payload) for f in decoder.feed(data[start:point])
-        ]
+        out += [_frame(f.seq, f.type_code, f.payload) for f in decoder.feed(data[start:point])]
         start = point
     return out
 
@@ -77,8 +75,9 @@ def test_corruption_loses_only_corrupted_frames(
         if i in hit:
             pos = data.draw(st.integers(1, len(frame) - 1))
             bit = data.draw(st.integers(0, 7))
-            frame = frame[:pos] + bytes((frame[pos] ^ (1 << bit),)) + frame[pos + 1 :]
-        corrupted.append(frame)
+            corrupted.append(frame[:pos] + bytes((frame[pos] ^ (1 << bit),)) + frame[pos + 1 :])
+        else:
+            corrupted.append(frame)
     # a flush of SOF-free filler makes any candidate still waiting at the end complete
     filler = b"\x00" * (6 + MAX_PAYLOAD)
     decoder = FrameDecoder()
