@@ -1,0 +1,52 @@
+"""The camera seam: newest frame, an async wait for a fresh one, health, close."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Protocol
+
+from alice.messages import Frame
+
+
+class CameraState(IntEnum):
+    """What a camera is doing, as the service publishes it."""
+
+    STARTING = 0
+    OK = 1
+    STALE = 2  # no new frame for longer than the stale limit
+    FROZEN = 3  # frames keep coming but are identical
+    VANISHED = 4  # the device or file failed to open or read; reopening with backoff
+    CLOSED = 5
+
+
+@dataclass(frozen=True, slots=True)
+class CameraHealth:
+    """A snapshot of a camera's state, safe to publish."""
+
+    state: CameraState
+    last_frame_age_ms: float | None
+    frames: int
+    reopen_count: int
+    last_error: str
+
+
+class Camera(Protocol):
+    """A frame source. ``read`` never blocks the event loop for long; ``wait_frame`` waits."""
+
+    def read(self) -> Frame:
+        """The newest frame (raises ``DeviceError`` if there is none yet)."""
+        ...
+
+    async def wait_frame(
+        self, after_seq: int = 0, max_age_ms: float | None = None, timeout_ms: float | None = None
+    ) -> Frame:
+        """A frame with ``seq > after_seq`` no older than ``max_age_ms``.
+
+        Raises ``DeviceError`` naming the camera's state if none arrives within ``timeout_ms``.
+        """
+        ...
+
+    def health(self) -> CameraHealth: ...
+
+    async def aclose(self) -> None: ...

@@ -1,0 +1,111 @@
+"""Sum-of-squared-differences surfaces and sub-pixel refinement of their minimum (pure).
+
+``ssd_surface(image, template)[v, u]`` is Σ (image[v+j, u+i] − template[j, i])² over the
+template, for every placement that lies wholly inside the image. Three ways to compute it
+are offered because their speed differs a lot between OpenCV builds and template sizes
+(measured in benchmarks/bench_vision.py, recorded in docs/BENCHMARKS.md):
+
+* ``SQDIFF``: ``cv2.matchTemplate(TM_SQDIFF)``;
+* ``CCORR_BOX``: Σ I² from ``cv2.sqrBoxFilter`` − 2·``matchTemplate(TM_CCORR)`` + Σ T²;
+* ``FILTER2D_BOX``: the same with the correlation from ``cv2.filter2D``, whose direct
+  (non-DFT) kernel path is fastest for small templates (≤ 11×11 processed pixels).
+
+``AUTO`` picks ``FILTER2D_BOX`` for small templates and ``CCORR_BOX`` otherwise: on the
+installed OpenCV 5.1 both beat ``SQDIFF`` (see docs/BENCHMARKS.md for the figures).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import cast
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+FloatImage = npt.NDArray[np.float32]
+
+# Largest template (w·h, processed pixels) for which cv2.filter2D correlates directly.
+FILTER2D_MAX_AREA_PX = 121
+
+
+class SsdMethod(IntEnum):
+    """How the SSD surface is computed."""
+
+    AUTO = 0
+    SQDIFF = 1
+    CCORR_BOX = 2
+    FILTER2D_BOX = 3
+
+
+def resolve_method(method: SsdMethod, template_w_px: int, template_h_px: int) -> SsdMethod:
+    """The concrete method ``AUTO`` stands for at this template size."""
+    if method != SsdMethod.AUTO:
+        return method
+    if template_w_px * template_h_px <= FILTER2D_MAX_AREA_PX:
+        return SsdMethod.FILTER2D_BOX
+    return SsdMethod.CCORR_BOX
+
+
+def ssd_surface(
+    image: npt.NDArray[np.uint8],
+    template: npt.NDArray[np.uint8],
+    method: SsdMethod = SsdMethod.AUTO,
+) -> FloatImage:
+    """SSD of ``template`` at every valid placement in ``image`` (both grey uint8).
+
+    Returns a float32 array of shape (H − h + 1, W − w + 1). The composed methods subtract
+    large sums in float32, so values carry an absolute error of a few grey levels² (always
+    ≥ 0 after clamping); the location of a distinct minimum is unaffected.
+    """
+    th, tw = template.shape[:2]
+    chosen = resolve_method(method, tw, th)
+    if chosen == SsdMethod.SQDIFF:
+        return cast(FloatImage, cv2.matchTemplate(image, template, cv2.TM_SQDIFF))
+    valid_h = image.shape[0] - th + 1
+    valid_w = image.shape[1] - tw + 1
+    if chosen == SsdMethod.CCORR_BOX:
+        corr = cv2.matchTemplate(image, template, cv2.TM_CCORR)
+        src = image
+    else:
+        src = image.astype(np.float32)
+        full = cv2.filter2D(src, cv2.CV_32F, template.astype(np.float32), anchor=(0, 0))
+        corr = full[:valid_h, :valid_w]
+    box = cv2.sqrBoxFilter(src, cv2.CV_32F, (tw, th), anchor=(0, 0), normalize=False)
+    sum_t2 = float(np.dot(template.ravel().astype(np.float64), template.ravel()))
+    out = cv2.addWeighted(box[:valid_h, :valid_w], 1.0, corr, -2.0, sum_t2)
+    return cast(FloatImage, cv2.max(out, 0.0))
+
+
+@dataclass(frozen=True, slots=True)
+class Minimum:
+    """The refined minimum of an SSD surface: placement (top-left, sub-pixel) and value."""
+
+    u_px: float
+    v_px: float
+    ssd: float
+
+
+def parabola_offset(left: float, centre: float, right: float) -> float:
+    """Vertex of the parabola through (−1, left), (0, centre), (1, right), clamped to ±0.5."""
+    curvature = left - 2.0 * centre + right
+    if curvature <= 0.0:
+        return 0.0
+    return float(np.clip((left - right) / (2.0 * curvature), -0.5, 0.5))
+
+
+def refined_minimum(surface: FloatImage) -> Minimum:
+    """The surface's lowest cell, refined to sub-pixel by a parabola along each axis.
+
+    At the surface's edge the refinement along that axis is skipped (offset 0).
+    """
+    min_val, _, (u, v), _ = cv2.minMaxLoc(surface)
+    h, w = surface.shape
+    du = 0.0
+    dv = 0.0
+    if 0 < u < w - 1:
+        du = parabola_offset(float(surface[v, u - 1]), min_val, float(surface[v, u + 1]))
+    if 0 < v < h - 1:
+        dv = parabola_offset(float(surface[v - 1, u]), min_val, float(surface[v + 1, u]))
+    return Minimum(u + du, v + dv, float(min_val))
