@@ -1,0 +1,214 @@
+/* Host test: run the reference decoder and encoder over every golden vector file given on
+ * the command line. Exit status 0 only if every vector passes and at least one ran. */
+#include <stdio.h>
+#include <string.h>
+
+#include "alice_proto.h"
+#include "json_min.h"
+
+#define MAX_TEXT (1 << 18)
+#define MAX_NODES 16384
+#define MAX_BYTES 512
+#define MAX_FRAMES 32
+
+static char text[MAX_TEXT];
+static json_node pool[MAX_NODES];
+static int failures;
+
+static void fail(const char *vector, const char *what)
+{
+    printf("FAIL %s: %s\n", vector, what);
+    failures++;
+}
+
+static int hexval(char c)
+{
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+static int from_hex(const json_node *s, uint8_t *out, int cap)
+{
+    size_t i;
+    if (s->kind != JSON_STRING || s->len % 2 != 0 || (int)(s->len / 2) > cap) return -1;
+    for (i = 0; i < s->len; i += 2) {
+        int hi = hexval(s->str[i]), lo = hexval(s->str[i + 1]);
+        if (hi < 0 || lo < 0) return -1;
+        out[i / 2] = (uint8_t)(hi << 4 | lo);
+    }
+    return (int)(s->len / 2);
+}
+
+static long num(int node, const char *key)
+{
+    int n = json_get(pool, node, key);
+    return (n >= 0 && pool[n].kind == JSON_NUMBER) ? pool[n].number : -1;
+}
+
+static int str_is(int node, const char *want)
+{
+    return node >= 0 && pool[node].kind == JSON_STRING && pool[node].len == strlen(want) &&
+           strncmp(pool[node].str, want, pool[node].len) == 0;
+}
+
+/* Read (set = 0) or write (set = 1) the value(s) of one JSON field through the layout. */
+static int field_io(alice_msg_t *msg, const alice_field_t *f, int value_node, int set)
+{
+    uint8_t *base = (uint8_t *)msg;
+    int k, node = value_node;
+    if (f->count > 1) {
+        if (pool[value_node].kind != JSON_ARRAY) return 0;
+        node = pool[value_node].first_child;
+    }
+    for (k = 0; k < f->count; ++k) {
+        uint8_t *at = base + f->offset + (size_t)k * f->width;
+        long have;
+        uint16_t v16;
+        if (node < 0 || pool[node].kind != JSON_NUMBER) return 0;
+        if (set) {
+            v16 = (uint16_t)pool[node].number;
+            if (f->width == 1) *at = (uint8_t)v16; else memcpy(at, &v16, 2);
+        } else {
+            if (f->width == 1) have = *at; else { memcpy(&v16, at, 2); have = v16; }
+            if (have != pool[node].number) return 0;
+        }
+        node = pool[node].next;
+    }
+    return f->count == 1 || node < 0;
+}
+
+static int fields_io(alice_msg_t *msg, const alice_layout_t *layout, int fields, int set)
+{
+    uint8_t i;
+    int n_json = 0, c;
+    for (c = pool[fields].first_child; c >= 0; c = pool[c].next) n_json++;
+    if (n_json != layout->n_fields) return 0;
+    for (i = 0; i < layout->n_fields; ++i) {
+        int value = json_get(pool, fields, layout->field_names[i]);
+        if (value < 0 || !field_io(msg, &layout->fields[i], value, set)) return 0;
+    }
+    return 1;
+}
+
+static const char *nack_name(uint8_t code)
+{
+    return code == ALICE_UNKNOWN_TYPE ? "UNKNOWN_TYPE" : code == ALICE_BAD_LENGTH ? "BAD_LENGTH"
+                                                                                 : "?";
+}
+
+static void check_frame(const char *name, const alice_frame_t *got, int want)
+{
+    alice_msg_t msg;
+    uint8_t rc = alice_msg_unpack(got, &msg);
+    int err = json_get(pool, want, "message_error");
+    if (got->seq != num(want, "seq") || got->type != num(want, "type_code")) {
+        fail(name, "frame SEQ or TYPE differs");
+        return;
+    }
+    if (err >= 0) {
+        if (!str_is(err, nack_name(rc))) fail(name, "message check result differs");
+        return;
+    }
+    if (rc != ALICE_OK) {
+        fail(name, "message check refused a valid frame");
+        return;
+    }
+    if (!str_is(json_get(pool, want, "type"), alice_layout(got->type)->name)) {
+        fail(name, "type name differs");
+    } else if (!fields_io(&msg, alice_layout(got->type), json_get(pool, want, "fields"), 0)) {
+        fail(name, "decoded fields differ");
+    }
+}
+
+static void check_encode(const char *name, int want, const uint8_t *bytes, int n)
+{
+    alice_msg_t msg;
+    uint8_t out[ALICE_MAX_FRAME];
+    const alice_layout_t *layout = alice_layout((uint8_t)num(want, "type_code"));
+    memset(&msg, 0, sizeof(msg));
+    msg.type = (uint8_t)num(want, "type_code");
+    if (layout == NULL || !fields_io(&msg, layout, json_get(pool, want, "fields"), 1)) {
+        fail(name, "cannot build the message to encode");
+        return;
+    }
+    if (alice_encode((uint8_t)num(want, "seq"), &msg, out) != n || memcmp(out, bytes, (size_t)n)) {
+        fail(name, "encoded bytes differ");
+    }
+}
+
+static void run_vector(int v)
+{
+    static uint8_t bytes[MAX_BYTES];
+    alice_frame_t frames[MAX_FRAMES];
+    alice_decoder_t dec;
+    const char *name = "?";
+    int name_node = json_get(pool, v, "name");
+    int want = pool[json_get(pool, v, "frames")].first_child;
+    int ctr = json_get(pool, v, "counters");
+    int n = from_hex(&pool[json_get(pool, v, "hex")], bytes, MAX_BYTES);
+    int i, got = 0;
+    static char name_buf[128];
+    if (name_node >= 0 && pool[name_node].len < sizeof(name_buf)) {
+        memcpy(name_buf, pool[name_node].str, pool[name_node].len);
+        name_buf[pool[name_node].len] = '\0';
+        name = name_buf;
+    }
+    if (n < 0) {
+        fail(name, "bad hex");
+        return;
+    }
+    alice_decoder_init(&dec);
+    for (i = 0; i < n; ++i) {
+        alice_decoder_push(&dec, bytes[i]);
+        while (got < MAX_FRAMES && alice_decoder_next(&dec, &frames[got])) got++;
+    }
+    for (i = 0; i < got && want >= 0; ++i, want = pool[want].next) check_frame(name, &frames[i], want);
+    if (i != got || want >= 0) fail(name, "number of frames differs");
+    if (dec.crc_errors != num(ctr, "crc_errors") || dec.length_errors != num(ctr, "length_errors") ||
+        dec.resyncs != num(ctr, "resyncs")) {
+        fail(name, "decoder counters differ");
+    }
+    if (dec.n != num(v, "pending_bytes")) fail(name, "pending bytes differ");
+    if (pool[json_get(pool, v, "encode")].number) {
+        check_encode(name, pool[json_get(pool, v, "frames")].first_child, bytes, n);
+    }
+}
+
+static int run_file(const char *path)
+{
+    const char *err = NULL;
+    FILE *f = fopen(path, "rb");
+    size_t len;
+    int root, v, count = 0;
+    if (f == NULL) {
+        printf("FAIL %s: cannot open\n", path);
+        failures++;
+        return 0;
+    }
+    len = fread(text, 1, MAX_TEXT - 1, f);
+    fclose(f);
+    text[len] = '\0';
+    root = json_parse(text, pool, MAX_NODES, &err);
+    if (root < 0) {
+        printf("FAIL %s: not JSON (%s)\n", path, err);
+        failures++;
+        return 0;
+    }
+    for (v = pool[json_get(pool, root, "vectors")].first_child; v >= 0; v = pool[v].next) {
+        run_vector(v);
+        count++;
+    }
+    printf("%s: %d vectors\n", path, count);
+    return count;
+}
+
+int main(int argc, char **argv)
+{
+    int i, total = 0;
+    if (alice_crc16((const uint8_t *)"123456789", 9) != 0x29B1u) fail("crc", "check value");
+    for (i = 1; i < argc; ++i) total += run_file(argv[i]);
+    printf("%d vectors, %d failures\n", total, failures);
+    return (total > 0 && failures == 0) ? 0 : 1;
+}
