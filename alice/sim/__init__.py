@@ -1,0 +1,1 @@
+"""Simulation: target trajectories and noise, the rendered scene (SimCamera), the virtual PIC."""
