@@ -1,0 +1,104 @@
+"""The 3×3 grid state encoding, the action sets and the reward (SPEC §2), batched.
+
+States are numbered bottom-left to top-right: row 0 = S0 S1 S2 (bottom), row 1 = S3 S4 S5,
+row 2 = S6 S7 S8 (top); S4 is the goal. Offsets are target − image centre, x right, y up.
+An action is an index into the action dimension of the tables; ``ActionSet`` maps it to a
+number of servo steps and, with the state, to a move (pan_steps, tilt_steps) toward the
+target. All functions take arrays with a leading batch dimension B.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from alice.learning.params import LearningParams
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+N_STATES = 9
+GOAL_STATE = 4
+
+# (dx, dy) toward the target for each state: column − 1, row − 1 (x right, y up).
+STATE_DIRECTION: IntArray = np.array(
+    [(col - 1, row - 1) for row in range(3) for col in range(3)], dtype=np.int64
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Grid:
+    """Half-sizes of the centre cell S4 along x and y, in processed-image pixels."""
+
+    half_x_px: float
+    half_y_px: float
+
+    @classmethod
+    def from_params(cls, params: LearningParams) -> Grid:
+        if params.grid == "thirds":
+            return cls(params.image_width_px / 6.0, params.image_height_px / 6.0)
+        return cls(params.deadband_px, params.deadband_px)
+
+    def encode(self, offset_px: FloatArray) -> IntArray:
+        """States (B,) of offsets (B, 2): each axis is below, inside or beyond the centre cell."""
+        ex = offset_px[:, 0]
+        ey = offset_px[:, 1]
+        col = (ex > self.half_x_px).astype(np.int64) + (ex >= -self.half_x_px)
+        row = (ey > self.half_y_px).astype(np.int64) + (ey >= -self.half_y_px)
+        return np.asarray(3 * row + col, dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class ActionSet:
+    """A(s) = {1..N} servo steps along the state's direction (or {0..N}); A(S4) = {hold}."""
+
+    max_move_steps: int
+    include_zero: bool
+    steps: IntArray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        first = 0 if self.include_zero else 1
+        steps = np.arange(first, self.max_move_steps + 1, dtype=np.int64)
+        object.__setattr__(self, "steps", steps)  # servo steps of each action index
+
+    @classmethod
+    def from_params(cls, params: LearningParams) -> ActionSet:
+        return cls(params.max_move_steps, params.include_zero)
+
+    @property
+    def n_actions(self) -> int:
+        return int(self.steps.shape[0])
+
+    @property
+    def valid(self) -> BoolArray:
+        """Which action indices exist in each state, shape (9, n_actions); S4 has only 0."""
+        mask = np.ones((N_STATES, self.n_actions), dtype=np.bool_)
+        mask[GOAL_STATE, 1:] = False
+        return mask
+
+    def restrict(self, states: IntArray, actions: IntArray) -> IntArray:
+        """Force the goal state's only action (hold, index 0); other states keep theirs."""
+        return np.where(states == GOAL_STATE, 0, actions)
+
+    def step_counts(self, states: IntArray, actions: IntArray) -> IntArray:
+        """Servo steps taken by each (state, action): 0 for hold in S4."""
+        return np.where(states == GOAL_STATE, 0, self.steps[actions])
+
+    def moves(self, states: IntArray, step_counts: IntArray) -> IntArray:
+        """(pan_steps, tilt_steps) per run, shape (B, 2), x right / y up."""
+        return STATE_DIRECTION[states] * step_counts[:, None]
+
+
+def max_distance_px(width_px: int, height_px: int) -> float:
+    """Centre-to-corner distance of the processed image (100 px for 160×120)."""
+    return math.hypot(width_px / 2.0, height_px / 2.0)
+
+
+def reward(offset_px: FloatArray, max_distance: float) -> FloatArray:
+    """r = 1 − distance / maxdistance, clipped to [0, 1], per run (SPEC §2)."""
+    distance = np.hypot(offset_px[:, 0], offset_px[:, 1])
+    return np.maximum(1.0 - distance / max_distance, 0.0)  # distance ≥ 0, so r ≤ 1

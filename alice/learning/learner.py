@@ -1,0 +1,206 @@
+"""One learning step for B runs in lock-step: perceived offset in, servo move out.
+
+``BatchLearner`` glues the pieces of SPEC §2–§5 together — state encoding, reward, the
+controller's update and choice, the ethogram, the episode rule and the rough-feedback step
+size — for a batch of runs that share one update rule (an algorithm and its RF variant may
+share a batch). The experiment engine uses it with B = hundreds; the onboard service uses it
+with B = 1 through ``alice.learning.online``. ν̄ itself is computed outside: at an episode
+end the learner keeps the episode's ethogram as a plain ``CoverageRequest`` for the caller
+to compute (inline or in a worker process) and hand back with ``set_nu_bar``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from alice.errors import AliceError, ConfigError
+from alice.learning.controllers import N_UNIFORMS, U_ETHOGRAM, Controller, make_controller
+from alice.learning.episodes import coverage_request, effective_step_size, episode_ends
+from alice.learning.ethogram import BatchEthogram, EveryK, FirstN, SamplingPolicy
+from alice.learning.grid import ActionSet, Grid, max_distance_px, reward
+from alice.learning.params import Algorithm, LearningParams
+from alice.learning.rough_sets import CoverageRequest
+from alice.learning.streams import Seed, UniformStreams
+from alice.learning.td_rules import Transition
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+class TableError(AliceError, ValueError):
+    """Saved learning tables do not fit the learner they are loaded into."""
+
+
+@dataclass(frozen=True, slots=True)
+class BatchStep:
+    """What one step decided, per run. ``actions`` is −1 for classical tracking."""
+
+    states: IntArray
+    actions: IntArray
+    steps: IntArray
+    moves: IntArray
+    rewards: FloatArray
+    episode_ended: BoolArray
+
+
+def _sampling(params: LearningParams) -> SamplingPolicy:
+    if params.ethogram == "first_n":
+        return FirstN(params.ethogram_n)
+    if params.ethogram == "bernoulli":
+        return EveryK(1)  # the Bernoulli draw is made from each run's own stream
+    return EveryK(params.ethogram_k)
+
+
+class BatchLearner:
+    """B runs of one update rule; ``algorithms[i]`` says whether run i uses rough feedback."""
+
+    def __init__(
+        self, algorithms: Sequence[Algorithm], params: LearningParams, seeds: Sequence[Seed]
+    ) -> None:
+        if len(algorithms) != len(seeds) or not algorithms:
+            raise ValueError("BatchLearner needs one algorithm and one seed per run")
+        bases = {a.base for a in algorithms}
+        if len(bases) != 1:
+            raise ConfigError(f"one batch must share one update rule; got {sorted(bases)}")
+        self.batch = len(algorithms)
+        self.algorithms = tuple(algorithms)
+        self._rf: BoolArray = np.array([a.rough_feedback for a in algorithms], dtype=np.bool_)
+        self._actions = ActionSet.from_params(params)
+        self._controller: Controller | None = make_controller(
+            algorithms[0], self.batch, params, self._actions
+        )
+        self._uniforms = UniformStreams(seeds, N_UNIFORMS)
+        self.nu_bar: FloatArray = np.zeros(self.batch)
+        self.episode_length: IntArray = np.zeros(self.batch, dtype=np.int64)
+        self.episodes_completed: IntArray = np.zeros(self.batch, dtype=np.int64)
+        self._previous_mean: list[float | None] = [None] * self.batch
+        self._finished: dict[int, FloatArray] = {}
+        self._s: IntArray | None = None
+        self._a: IntArray = np.zeros(self.batch, dtype=np.int64)
+        self._steps: IntArray = np.zeros(self.batch, dtype=np.int64)
+        self._configure(params)
+
+    # ------------------------------------------------------------------ configuration
+    def _configure(self, params: LearningParams) -> None:
+        self.params = params
+        self._grid = Grid.from_params(params)
+        self._max_distance = max_distance_px(params.image_width_px, params.image_height_px)
+        policy = _sampling(params)
+        self._ethogram = BatchEthogram(self.batch, policy.capacity_for(params.t_max), policy)
+        self._refresh_step_sizes()
+        if self._controller is not None:
+            self._controller.params = params
+
+    def set_params(self, params: LearningParams) -> None:
+        """Change parameters between steps; the action set must keep its size.
+
+        Tables, ν̄ and episode counters are kept; the current episode's ethogram restarts.
+        """
+        if params.n_actions != self.params.n_actions:
+            raise ConfigError(
+                f"max_move_steps/include_zero: the tables have {self.params.n_actions} actions"
+                f" per state, the new parameters need {params.n_actions}; restart the learner"
+                " (fresh tables) to change the action set"
+            )
+        self._configure(params)
+
+    def _refresh_step_sizes(self) -> None:
+        p = self.params
+        self.alpha_eff = effective_step_size(p.alpha, self.nu_bar, self._rf)
+        beta_rf = self._rf if p.rf_scales_beta else np.zeros_like(self._rf)
+        self.beta_eff = effective_step_size(p.beta, self.nu_bar, beta_rf)
+
+    # ------------------------------------------------------------------ the step
+    def step(self, offset_px: FloatArray) -> BatchStep:
+        """Observe perceived offsets (B, 2) (x right, y up), learn, and choose the moves."""
+        s2 = self._grid.encode(offset_px)
+        r = reward(offset_px, self._max_distance)
+        no_end = np.zeros(self.batch, dtype=np.bool_)
+        if self._controller is None:  # classical tracking: the full offset, no learning
+            moves = np.rint(offset_px).astype(np.int64)
+            minus_one = np.full(self.batch, -1, dtype=np.int64)
+            steps = np.abs(moves).max(axis=1)
+            return BatchStep(s2, minus_one, steps, moves, r, no_end)
+        u = self._uniforms.next()
+        if self._s is None:
+            a2 = self._controller.act(s2, u)
+            ended = no_end
+        else:
+            t = Transition(self._s, self._a, r, s2)
+            a2 = self._controller.step(t, u, self.alpha_eff, self.beta_eff)
+            ended = self._close_transition(t, self._steps, u)
+        steps = self._actions.step_counts(s2, a2)
+        self._s, self._a, self._steps = s2, a2, steps
+        return BatchStep(s2, a2, steps, self._actions.moves(s2, steps), r, ended)
+
+    def _close_transition(self, t: Transition, steps: IntArray, u: FloatArray) -> BoolArray:
+        """Ethogram row for (s, a, r), then the episode rule; returns the runs that ended."""
+        assert self._controller is not None
+        self.episode_length += 1
+        p = self.params
+        active = u[:, U_ETHOGRAM] < p.ethogram_p if p.ethogram == "bernoulli" else None
+        self._ethogram.record(self.episode_length - 1, t.s, steps, t.r, active)
+        v_s = self._controller.values(t.s)
+        v_s2 = self._controller.values(t.s2)
+        ended = episode_ends(self.episode_length, v_s, v_s2, self.params.t_min, self.params.t_max)
+        if ended.any():
+            for i in np.flatnonzero(ended):
+                self._finished[int(i)] = self._ethogram.rows(int(i))
+            self._ethogram.clear(ended)
+            self.episode_length[ended] = 0
+            self.episodes_completed += ended
+        return ended
+
+    # ------------------------------------------------------------------ rough feedback
+    def take_coverage_request(self, i: int, tag: str = "") -> CoverageRequest | None:
+        """The finished episode's ethogram of run ``i`` as a ν̄ job (None if none waits)."""
+        rows = self._finished.pop(i, None)
+        if rows is None:
+            return None
+        return coverage_request(rows, self.params, self._previous_mean[i], tag)
+
+    def set_nu_bar(self, i: int, nu_bar: float, mean_reward: float | None = None) -> None:
+        """Apply an episode's ν̄ to run ``i`` (RF runs then learn with (1 − ν̄)·α)."""
+        if not 0.0 <= nu_bar <= 1.0:
+            raise ValueError(f"nu_bar must lie in [0, 1], got {nu_bar}")
+        self.nu_bar[i] = nu_bar
+        if mean_reward is not None:
+            self._previous_mean[i] = mean_reward
+        self._refresh_step_sizes()
+
+    # ------------------------------------------------------------------ persistence
+    def tables(self) -> dict[str, FloatArray]:
+        """Copies of the controller's tables, each with leading batch dimension B."""
+        if self._controller is None:
+            return {}
+        return {name: table.copy() for name, table in self._controller.tables.items()}
+
+    def load_tables(self, tables: Mapping[str, npt.ArrayLike]) -> None:
+        """Replace the tables after checking names, shapes and finiteness."""
+        current = self._controller.tables if self._controller is not None else {}
+        if set(tables) != set(current):
+            raise TableError(
+                f"tables for {self.algorithms[0].canonical} must be named"
+                f" {sorted(current)}, got {sorted(tables)}"
+            )
+        checked = {}
+        for name, value in tables.items():
+            try:
+                array = np.array(value, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise TableError(f"table {name!r} is not numeric: {exc}") from None
+            if array.shape != current[name].shape:
+                raise TableError(
+                    f"table {name!r} must have shape {current[name].shape}, got {array.shape}"
+                    " (saved with another action set or algorithm?)"
+                )
+            if not np.isfinite(array).all():
+                raise TableError(f"table {name!r} holds NaN or infinite values")
+            checked[name] = array
+        for name, array in checked.items():
+            current[name][...] = array

@@ -1,0 +1,62 @@
+"""Batched action selection: greedy with random ties, ε-greedy, softmax sampling.
+
+Values come as (A, B) arrays — one column of action values per run — because numpy
+reduces across contiguous rows far faster than along short ones. Uniform deviates in
+[0, 1) come from each run's own generator, so a run's choices never depend on the other
+runs of its batch. The caller restricts the goal state S4 to its single action
+(``ActionSet.restrict``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+def kth_true(mask: BoolArray, k: IntArray) -> IntArray:
+    """Row index of the k-th (0-based) True in each column of ``mask`` (A, B)."""
+    return np.asarray(np.argmax(mask.cumsum(axis=0) > k, axis=0), dtype=np.int64)
+
+
+def uniform_action(n_actions: int, u: FloatArray) -> IntArray:
+    """An action index in [0, n_actions), uniformly, chosen by ``u`` ∈ [0, 1)."""
+    return np.minimum((u * n_actions).astype(np.int64), n_actions - 1)
+
+
+def greedy(values: FloatArray, u: FloatArray) -> IntArray:
+    """argmax of each column of ``values`` (A, B); ties broken uniformly at random by ``u``."""
+    ties = values == values.max(axis=0)
+    chosen = np.asarray(ties.argmax(axis=0), dtype=np.int64)
+    n_ties = ties.sum(axis=0)
+    several = np.flatnonzero(n_ties > 1)
+    if several.size:
+        k = np.minimum((u[several] * n_ties[several]).astype(np.int64), n_ties[several] - 1)
+        chosen[several] = kth_true(ties[:, several], k)
+    return chosen
+
+
+def epsilon_greedy(
+    values: FloatArray, epsilon: float, u_explore: FloatArray, u_pick: FloatArray
+) -> IntArray:
+    """With probability ε a uniformly random action, else greedy (random ties)."""
+    chosen = greedy(values, u_pick)
+    explore = u_explore < epsilon
+    if explore.any():
+        chosen = np.where(explore, uniform_action(values.shape[0], u_pick), chosen)
+    return chosen
+
+
+def softmax_probabilities(preferences: FloatArray) -> FloatArray:
+    """π(s, ·) = softmax of each column of preferences (A, B)."""
+    weights = np.exp(preferences - preferences.max(axis=0))
+    return np.asarray(weights / weights.sum(axis=0), dtype=np.float64)
+
+
+def softmax_sample(preferences: FloatArray, u: FloatArray) -> IntArray:
+    """An action per column drawn from softmax(preferences) by inverting the cumulative sum."""
+    cumulative = np.exp(preferences - preferences.max(axis=0)).cumsum(axis=0)
+    return np.asarray(np.argmax(cumulative > u * cumulative[-1], axis=0), dtype=np.int64)
