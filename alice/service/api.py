@@ -1,0 +1,405 @@
+"""The HTTP control API (FastAPI), served by uvicorn inside the daemon's event loop.
+
+``create_app(control, settings)`` builds the application over a :class:`RobotControl`;
+``build_server(app, settings)`` wraps it in a uvicorn server that the daemon runs as one task
+of its ``TaskGroup`` (``await server.serve()``; stop it with ``server.should_exit = True``).
+The server binds its own socket (a port in use is a clear error, not ``sys.exit``) and
+installs no signal handlers: the daemon owns SIGTERM/SIGINT.
+
+Reads (health, status, controller, params, metrics, view, stream) are open; every mutating
+endpoint needs ``Authorization: Bearer <token>`` (see ``alice.service.api_access``). Handlers
+run on the event loop and only take snapshots or post intents; the one costly step, decoding
+an uploaded template, runs in a worker thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import socket
+from collections import Counter
+from collections.abc import AsyncIterator, Iterator, Sequence
+from importlib import resources
+from typing import Annotated, Any
+
+import uvicorn
+from fastapi import APIRouter, Body, Depends, FastAPI, File, HTTPException, Request, Response
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import ValidationError
+
+from alice import __version__
+from alice.errors import ConfigError
+from alice.service import prometheus
+from alice.service.api_access import ApiToken, check_bind, resolve_token
+from alice.service.api_middleware import BodyLimit, RequestCounter
+from alice.service.api_models import (
+    Ack,
+    ApiSettings,
+    ControllerChoice,
+    ControllerState,
+    ParamsPatch,
+    Problem,
+    TemplateAccepted,
+)
+from alice.service.control import (
+    ControlRejectedError,
+    Health,
+    Metric,
+    MetricKind,
+    Params,
+    Region,
+    RobotControl,
+    Status,
+)
+from alice.service.template_upload import TemplateRejectedError, decode_template
+
+log = logging.getLogger(__name__)
+
+MJPEG_BOUNDARY = "frame"
+MULTIPART_OVERHEAD_BYTES = 64 * 1024
+_AUTH_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"model": Problem, "description": "missing or wrong bearer token"},
+    409: {"model": Problem, "description": "the robot cannot do this now"},
+}
+
+
+class StreamGate:
+    """Counts open MJPEG streams and tells them to end when the server shuts down."""
+
+    def __init__(self, max_clients: int) -> None:
+        self.max_clients = max_clients
+        self.active = 0
+        self.closing = False
+
+
+def _unprocessable(field: Sequence[str | int], message: str) -> RequestValidationError:
+    return RequestValidationError([{"loc": tuple(field), "msg": message, "type": "value_error"}])
+
+
+def _validation_answer(_request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
+    errors = [
+        {"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")), "type": e.get("type", "")}
+        for e in exc.errors()
+    ]
+    summary = "; ".join(".".join(str(p) for p in e["loc"]) + ": " + e["msg"] for e in errors)
+    return JSONResponse({"detail": errors, "message": summary}, status_code=422)
+
+
+def _rejected_answer(_request: Request, exc: Exception) -> JSONResponse:
+    return JSONResponse({"detail": str(exc)}, status_code=409)
+
+
+def _bearer_guard(token: ApiToken, failures: Counter[str]) -> Any:
+    scheme = HTTPBearer(auto_error=False, description="the robot's API token")
+
+    async def require_token(
+        request: Request,
+        _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(scheme)],
+    ) -> None:
+        if not token.matches(request.headers.get("authorization")):
+            failures["auth"] += 1
+            raise HTTPException(
+                401,
+                "missing or wrong bearer token: send 'Authorization: Bearer <token>'",
+                headers={"WWW-Authenticate": 'Bearer realm="alice"'},
+            )
+
+    return Depends(require_token)
+
+
+def _read_routes(control: RobotControl) -> APIRouter:
+    router = APIRouter(tags=["read"])
+
+    @router.get("/health", response_model=Health, responses={503: {"model": Health}})
+    async def health(response: Response) -> Health:
+        """Overall and per-stage health; 503 when something that matters is not ok."""
+        snapshot = control.health()
+        response.status_code = 200 if snapshot.ok else 503
+        return snapshot
+
+    @router.get("/status", response_model=Status)
+    async def status() -> Status:
+        """What the robot is doing now."""
+        return control.status()
+
+    @router.get("/controller", response_model=ControllerState)
+    async def get_controller() -> ControllerState:
+        """The active controller and the seven that can be chosen."""
+        return ControllerState(active=control.controller())
+
+    @router.get("/params", response_model=Params)
+    async def get_params() -> Params:
+        """The tunable parameters in use."""
+        return control.params()
+
+    return router
+
+
+def _check_region(region: Region, status: Status) -> None:
+    width_px, height_px = status.frame_width_px, status.frame_height_px
+    if width_px is not None and region.x_px + region.w_px > width_px:
+        raise _unprocessable(
+            ("body", "w_px"),
+            f"x_px + w_px = {region.x_px + region.w_px} exceeds the frame width {width_px} px",
+        )
+    if height_px is not None and region.y_px + region.h_px > height_px:
+        raise _unprocessable(
+            ("body", "h_px"),
+            f"y_px + h_px = {region.y_px + region.h_px} exceeds the frame height {height_px} px",
+        )
+
+
+def _write_routes(control: RobotControl, settings: ApiSettings, guard: Any) -> APIRouter:
+    router = APIRouter(tags=["control"], dependencies=[guard], responses=_AUTH_ERRORS)
+
+    @router.put("/controller", response_model=ControllerState)
+    async def put_controller(choice: ControllerChoice) -> ControllerState:
+        """Switch to another controller; each keeps its own learned tables."""
+        control.select_controller(choice.name)
+        return ControllerState(active=choice.name)
+
+    @router.patch("/params", response_model=Params)
+    async def patch_params(patch: ParamsPatch) -> Params:
+        """Change some parameters; the result is validated as a whole (e.g. T_min ≤ T_max)."""
+        changes = patch.model_dump(exclude_unset=True)
+        try:
+            merged = Params.model_validate({**control.params().model_dump(), **changes})
+        except ValidationError as exc:
+            raise RequestValidationError(
+                [{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]
+            ) from None
+        return control.set_params(merged)
+
+    @router.post("/template", response_model=TemplateAccepted, status_code=202)
+    async def post_template(
+        file: Annotated[bytes, File(description="PNG or JPEG image of the target")],
+    ) -> TemplateAccepted:
+        """Upload the template the locator searches for."""
+        status = control.status()
+        max_w = min(settings.max_template_px, status.frame_width_px or settings.max_template_px)
+        max_h = min(settings.max_template_px, status.frame_height_px or settings.max_template_px)
+        try:
+            kind, image = await asyncio.to_thread(
+                decode_template, file, settings.min_template_px, max_w, max_h
+            )
+        except TemplateRejectedError as exc:
+            raise _unprocessable(("body", "file"), str(exc)) from None
+        control.set_template(image)
+        return TemplateAccepted(format=kind, width_px=image.shape[1], height_px=image.shape[0])
+
+    @router.post("/template/lock", response_model=Region, status_code=202)
+    async def lock_template(region: Annotated[Region | None, Body()] = None) -> Region:
+        """Take the template from the current frame: a region, or the centre by default."""
+        if region is not None:
+            _check_region(region, control.status())
+        return control.lock_region(region)
+
+    @router.post("/episode/end", response_model=Ack, status_code=202)
+    async def end_episode() -> Ack:
+        """End the running episode now (ν̄ is recomputed from its ethogram)."""
+        control.end_episode()
+        return Ack(intent="end_episode")
+
+    @router.post("/servos/centre", response_model=Ack, status_code=202)
+    async def centre_servos() -> Ack:
+        """Move pan and tilt to the centre of their travel."""
+        control.centre_servos()
+        return Ack(intent="centre_servos")
+
+    @router.post("/servos/park", response_model=Ack, status_code=202)
+    async def park_servos() -> Ack:
+        """Park the servos and stop acting on targets until centred again."""
+        control.park_servos()
+        return Ack(intent="park_servos")
+
+    return router
+
+
+def _api_metrics(
+    counts: Counter[tuple[str, str, int]], failures: Counter[str], gate: StreamGate
+) -> list[Metric]:
+    samples = [
+        Metric(
+            "alice_api_requests_total",
+            "HTTP requests answered by the control API",
+            MetricKind.COUNTER,
+            float(n),
+            {"method": method, "route": route, "code": str(code)},
+        )
+        for (method, route, code), n in sorted(counts.items())
+    ]
+    samples.append(
+        Metric(
+            "alice_api_auth_failures_total",
+            "requests refused for a missing or wrong token",
+            MetricKind.COUNTER,
+            float(failures["auth"]),
+        )
+    )
+    samples.append(
+        Metric("alice_api_stream_clients", "open MJPEG streams", MetricKind.GAUGE, gate.active)
+    )
+    return samples
+
+
+async def _mjpeg_parts(
+    control: RobotControl, gate: StreamGate, period_s: float
+) -> AsyncIterator[bytes]:
+    gate.active += 1
+    last_seq: int | None = None
+    try:
+        while not gate.closing:
+            frame = control.latest_jpeg()
+            if frame is not None and frame.seq != last_seq:
+                last_seq = frame.seq
+                head = (
+                    f"--{MJPEG_BOUNDARY}\r\nContent-Type: image/jpeg\r\n"
+                    f"Content-Length: {len(frame.data)}\r\n\r\n"
+                ).encode()
+                yield head + frame.data + b"\r\n"
+            await asyncio.sleep(period_s)
+    finally:
+        gate.active -= 1
+
+
+def _view_routes(
+    control: RobotControl,
+    settings: ApiSettings,
+    gate: StreamGate,
+    counts: Counter[tuple[str, str, int]],
+    failures: Counter[str],
+) -> APIRouter:
+    router = APIRouter(tags=["view"])
+    page = resources.files("alice.service").joinpath("view.html").read_text(encoding="utf-8")
+
+    @router.get("/metrics", response_class=Response)
+    async def metrics() -> Response:
+        """Prometheus text format: the robot's metrics and the API's own."""
+        samples = [*control.metrics(), *_api_metrics(counts, failures, gate)]
+        return Response(prometheus.render(samples), media_type=prometheus.CONTENT_TYPE)
+
+    @router.get("/view", response_class=HTMLResponse)
+    async def view() -> HTMLResponse:
+        """A small live page: the annotated stream and the status."""
+        return HTMLResponse(page)
+
+    @router.get(
+        "/stream.mjpg",
+        response_class=StreamingResponse,
+        responses={
+            200: {"content": {f"multipart/x-mixed-replace; boundary={MJPEG_BOUNDARY}": {}}},
+            503: {"model": Problem, "description": "too many viewers"},
+        },
+    )
+    async def stream() -> StreamingResponse:
+        """The annotated frames as an MJPEG stream (multipart/x-mixed-replace)."""
+        if gate.active >= gate.max_clients or gate.closing:
+            raise HTTPException(
+                503,
+                f"{gate.active} viewers already watch (limit {gate.max_clients}); try later",
+                headers={"Retry-After": "5"},
+            )
+        return StreamingResponse(
+            _mjpeg_parts(control, gate, 1.0 / settings.stream_fps),
+            media_type=f"multipart/x-mixed-replace; boundary={MJPEG_BOUNDARY}",
+            headers={"Cache-Control": "no-store"},
+        )
+
+    return router
+
+
+def create_app(
+    control: RobotControl, settings: ApiSettings, token: ApiToken | None = None
+) -> FastAPI:
+    """The control API over ``control``; ``token`` defaults to :func:`resolve_token`."""
+    token = token if token is not None else resolve_token(settings)
+    check_bind(settings.host, token)
+    app = FastAPI(
+        title="alice control API",
+        version=__version__,
+        description="Steer the ALiCE II tracker: controller, parameters, template, servos.",
+        redoc_url=None,
+    )
+    counts: Counter[tuple[str, str, int]] = Counter()
+    failures: Counter[str] = Counter()
+    gate = StreamGate(settings.max_stream_clients)
+    app.state.api_settings = settings
+    app.state.api_token = token
+    app.state.stream_gate = gate
+    template_limit = settings.max_template_bytes + MULTIPART_OVERHEAD_BYTES
+
+    def limit_for(path: str) -> int:
+        return template_limit if path == "/template" else settings.max_json_bytes
+
+    app.add_middleware(BodyLimit, limit_for=limit_for)
+    app.add_middleware(RequestCounter, counts=counts)
+    app.add_exception_handler(RequestValidationError, _validation_answer)
+    app.add_exception_handler(ControlRejectedError, _rejected_answer)
+    app.include_router(_read_routes(control))
+    app.include_router(_write_routes(control, settings, _bearer_guard(token, failures)))
+    app.include_router(_view_routes(control, settings, gate, counts, failures))
+    return app
+
+
+class UvicornApiServer(uvicorn.Server):
+    """uvicorn for an asyncio task of the daemon: own socket, no signal handlers."""
+
+    def __init__(self, app: FastAPI, settings: ApiSettings) -> None:
+        config = uvicorn.Config(
+            app,
+            host=settings.host,
+            port=settings.port,
+            lifespan="off",
+            log_config=None,
+            access_log=False,
+            ws="none",
+            server_header=False,
+            limit_concurrency=settings.max_connections,
+            timeout_keep_alive=5,
+            timeout_graceful_shutdown=math.ceil(settings.graceful_shutdown_s),
+        )
+        super().__init__(config)
+        self._settings = settings
+        self._gate: StreamGate = app.state.stream_gate
+        self.bound_port: int | None = None
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        """The daemon owns the signals; uvicorn installs none."""
+        yield
+
+    def bind(self) -> socket.socket:
+        """Listen on host:port, or raise a ConfigError naming both."""
+        host, port = self._settings.host, self._settings.port
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        try:
+            sock = socket.create_server((host.strip("[]"), port), family=family)
+        except OSError as exc:
+            raise ConfigError(
+                f"control API cannot listen on {host}:{port}: {exc.strerror or exc}; choose "
+                "another [api] port / host, or stop whatever holds that port"
+            ) from None
+        self.bound_port = int(sock.getsockname()[1])
+        return sock
+
+    async def serve(self, sockets: list[socket.socket] | None = None) -> None:
+        sockets = sockets if sockets is not None else [self.bind()]
+        self.bound_port = int(sockets[0].getsockname()[1])
+        self._gate.closing = False
+        log.info("control API on http://%s:%d (docs at /docs)", self.config.host, self.bound_port)
+        await super().serve(sockets)
+
+    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
+        self._gate.closing = True  # end MJPEG streams so connections can close
+        await super().shutdown(sockets)
+
+
+def build_server(app: FastAPI, settings: ApiSettings) -> UvicornApiServer:
+    """The server to run as ``tg.create_task(server.serve())``."""
+    check_bind(settings.host, app.state.api_token)
+    return UvicornApiServer(app, settings)
