@@ -1,0 +1,410 @@
+"""``SerialLink``: the PIC link over a serial port, with its own liveness checks.
+
+Transport: pyserial-asyncio-fast (the maintained fork of pyserial-asyncio; the original
+does blocking I/O in the event loop). Its ``connection_lost`` is not trusted to fire on
+unplug, so the link also watches for failed writes, the device path vanishing or pointing
+somewhere else, and heartbeats that go unanswered for ``reply_timeout_ms``. On any of
+those it closes the port and reopens it with exponential backoff, then restarts the
+session: HELLO, watchdog, limits, STATUS, CLEAR_FAULT (firmware_proto/SPEC.md §6).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+from dataclasses import dataclass
+
+import serial
+import serial_asyncio_fast
+
+from alice.clock import Clock, MonotonicClock
+from alice.errors import DeviceError
+from alice.latest import Latest, Stamped
+from alice.servo.codec import FrameDecoder, Malformed, encode, parse
+from alice.servo.protocol import (
+    PROTOCOL_VERSION,
+    Channel,
+    ClearFault,
+    FaultCode,
+    FaultReport,
+    Heartbeat,
+    Hello,
+    HelloReply,
+    Message,
+    MsgType,
+    Nack,
+    NackCode,
+    Park,
+    ParkMode,
+    Pulses,
+    SetLimits,
+    SetTargets,
+    SetWatchdog,
+    Status,
+)
+from alice.servo.settings import ServoSettings
+from alice.servo.window import check_cycle_fits
+
+log = logging.getLogger(__name__)
+
+_REPLY_TYPE = {MsgType.HELLO: MsgType.HELLO_REPLY, MsgType.HEARTBEAT: MsgType.STATUS}
+
+
+class PicNackError(DeviceError):
+    """The PIC refused a request; the message names the request, the code and a fix."""
+
+    def __init__(self, request: Message, nack: Nack) -> None:
+        self.request, self.nack = request, nack
+        code = (
+            NackCode(nack.error).name if nack.error in NackCode._value2member_map_ else nack.error
+        )
+        where = f" on channel {Channel(nack.detail).name.lower()}" if nack.detail < 5 else ""
+        super().__init__(
+            f"the PIC refused {request!r}{where}: NACK {code}. {_NACK_ADVICE.get(nack.error, '')}"
+        )
+
+
+_NACK_ADVICE: dict[int, str] = {
+    NackCode.BAD_VALUE: "Check servo.limits for that channel against the PIC's rules "
+    "(500 <= min < max <= 2500 us, park within [min, max], 1 <= max_slew_us <= 2000).",
+    NackCode.BAD_VERSION: "Host and PIC firmware speak different protocol versions; "
+    "flash the firmware that matches firmware_proto/SPEC.md.",
+    NackCode.OUT_OF_RANGE: "A target lies outside the limits the PIC holds; re-send limits.",
+    NackCode.FAULT_LATCHED: "The PIC has a latched fault; clear it (CLEAR_FAULT).",
+}
+
+
+class _LinkLostError(Exception):
+    """Internal: the port or the session is gone; reconnect."""
+
+
+@dataclass(slots=True)
+class LinkStats:
+    """Link counters for telemetry."""
+
+    sessions: int = 0
+    reconnects: int = 0
+    tx_frames: int = 0
+    tx_bytes: int = 0
+    rx_frames: int = 0
+    rx_bytes: int = 0
+    nacks: int = 0
+    reply_timeouts: int = 0
+    last_error: str = ""
+
+
+class _Port(asyncio.Protocol):
+    """Feeds received bytes to the link; remembers that the transport was lost."""
+
+    def __init__(self, link: SerialLink) -> None:
+        self._link = link
+        self.lost = asyncio.Event()
+
+    def data_received(self, data: bytes) -> None:
+        self._link._on_bytes(data)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.lost.set()
+
+
+class SerialLink:
+    """The host side of the PIC link (satisfies ``ServoLink``). Use ``async with``."""
+
+    def __init__(self, settings: ServoSettings, clock: Clock | None = None) -> None:
+        check_cycle_fits(settings.baud, settings.period_ms / 1e3, settings.window_budget)
+        self.settings = settings
+        self._clock: Clock = clock or MonotonicClock()
+        self._status: Latest[Status] = Latest(self._clock)
+        self._decoder = FrameDecoder()
+        self._transport: asyncio.Transport | None = None
+        self._port: _Port | None = None
+        self._opened_target = ""
+        self._seq = 0
+        self._pending: dict[int, tuple[MsgType, asyncio.Future[Message]]] = {}
+        self._session = 0
+        self._ready = False
+        self._fault_seen = False
+        self._unanswered_since_s: float | None = None
+        self._connected = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+        self.stats = LinkStats()
+        self.last_nack: Nack | None = None
+
+    # --- ServoLink ----------------------------------------------------------------
+    @property
+    def session(self) -> int:
+        return self._session
+
+    @property
+    def connected(self) -> bool:
+        return self._ready
+
+    def status(self) -> Stamped[Status] | None:
+        return self._status.peek()
+
+    def send_cycle(self, pulse_us: Pulses, host_cycle: int) -> bool:
+        if not self._ready:
+            return False
+        data = self._frame(SetTargets(pulse_us)) + self._frame(Heartbeat(host_cycle & 0xFFFF))
+        if self._unanswered_since_s is None:
+            self._unanswered_since_s = self._clock.now_s()
+        return self._write(data, frames=2)
+
+    # --- lifecycle ----------------------------------------------------------------
+    async def __aenter__(self) -> SerialLink:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def start(self) -> None:
+        """Run the link in a background task; return once connected, or raise
+        ``DeviceError`` after ``connect_timeout_ms`` (or at once for a fatal refusal)."""
+        self._task = asyncio.create_task(self.run(), name="serial-link")
+        waiter = asyncio.create_task(self._connected.wait())
+        timeout_s = self.settings.connect_timeout_ms / 1e3
+        done, _ = await asyncio.wait(
+            {waiter, self._task}, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED
+        )
+        waiter.cancel()
+        if self._task in done:
+            task, self._task = self._task, None
+            self._close_port()
+            raise task.exception() or DeviceError(self._no_device_message("link stopped"))
+        if not self._ready:
+            reason = self.stats.last_error or "no answer"
+            await self.aclose()
+            raise DeviceError(self._no_device_message(reason))
+
+    def _no_device_message(self, reason: str) -> str:
+        device = self.settings.device
+        return (
+            f"no PIC on servo.device={device!r} within {self.settings.connect_timeout_ms:g} ms "
+            f"({reason}); expected the PIC's stable path (/dev/serial/by-id/... or a udev "
+            "symlink such as /dev/alice-pic): check the cable, the udev rule and servo.device"
+        )
+
+    async def aclose(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        self._close_port()
+
+    async def wait_connected(self, timeout_s: float) -> bool:
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._connected.wait(), timeout_s)
+        return self._ready
+
+    async def park(self, mode: ParkMode = ParkMode.PARK) -> None:
+        """Tell the PIC to park (or centre) now; stop the scheduler first or it overrides."""
+        await self.request(Park(int(mode)))
+
+    # --- frames -------------------------------------------------------------------
+    def _frame(self, message: Message) -> bytes:
+        self._seq = (self._seq + 1) & 0xFF
+        return encode(message, self._seq)
+
+    def _write(self, data: bytes, frames: int) -> bool:
+        transport = self._transport
+        if transport is None or transport.is_closing():
+            return False
+        try:
+            transport.write(data)
+        except (OSError, serial.SerialException) as exc:
+            self.stats.last_error = f"write failed: {exc}"
+            self._lost()
+            return False
+        self.stats.tx_frames += frames
+        self.stats.tx_bytes += len(data)
+        return True
+
+    def _lost(self) -> None:
+        if self._port is not None:
+            self._port.lost.set()
+
+    def _on_bytes(self, data: bytes) -> None:
+        self.stats.rx_bytes += len(data)
+        for frame in self._decoder.feed(data):
+            message = parse(frame)
+            if isinstance(message, Malformed):
+                continue
+            self.stats.rx_frames += 1
+            self._dispatch(frame.seq, message)
+
+    def _dispatch(self, seq: int, message: Message) -> None:
+        if isinstance(message, Status):
+            self._status.put(message)
+            self._unanswered_since_s = None
+            if message.fault != FaultCode.NONE:
+                self._fault_seen = True
+        elif isinstance(message, FaultReport):
+            self._fault_seen = True
+        elif isinstance(message, Nack):
+            self.stats.nacks += 1
+            self.last_nack = message
+        pending = self._pending.get(seq)
+        if pending is None or pending[1].done():
+            return
+        if isinstance(message, Nack) or pending[0] == message.TYPE:
+            pending[1].set_result(message)
+
+    async def request(self, message: Message) -> Message:
+        """Send ``message`` and wait for its reply; ``PicNackError`` on a NACK,
+        ``DeviceError`` when no reply comes after ``request_attempts`` tries."""
+        expected = _REPLY_TYPE.get(message.TYPE, MsgType.ACK)
+        timeout_s = self.settings.request_timeout_ms / 1e3
+        loop = asyncio.get_running_loop()
+        for _ in range(self.settings.request_attempts):
+            data = self._frame(message)
+            future: asyncio.Future[Message] = loop.create_future()
+            self._pending[self._seq] = (expected, future)
+            seq = self._seq
+            try:
+                if not self._write(data, frames=1):
+                    raise DeviceError(f"cannot send {message!r}: the serial port is not open")
+                reply = await asyncio.wait_for(future, timeout_s)
+            except TimeoutError:
+                self.stats.reply_timeouts += 1
+                continue
+            finally:
+                self._pending.pop(seq, None)
+            if isinstance(reply, Nack):
+                raise PicNackError(message, reply)
+            return reply
+        raise DeviceError(
+            f"the PIC did not answer {message!r} within {self.settings.request_timeout_ms:g} ms "
+            f"({self.settings.request_attempts} tries) on {self.settings.device!r}"
+        )
+
+    # --- connection and session -------------------------------------------------------
+    async def _open(self) -> None:
+        device = self.settings.device
+        if not os.path.exists(device):
+            raise _LinkLostError(f"{device!r} does not exist")
+        target = os.path.realpath(device)
+        loop = asyncio.get_running_loop()
+        port = _Port(self)
+        try:
+            transport, _ = await serial_asyncio_fast.create_serial_connection(
+                loop, lambda: port, device, baudrate=self.settings.baud
+            )
+        except (OSError, serial.SerialException, ValueError) as exc:
+            raise _LinkLostError(f"cannot open {device!r}: {exc}") from None
+        if transport.serial is not None:
+            transport.serial.reset_input_buffer()
+        self._transport, self._port, self._opened_target = transport, port, target
+        self._decoder = FrameDecoder()
+
+    def _close_port(self) -> None:
+        self._ready = False
+        self._connected.clear()
+        for _, future in self._pending.values():
+            future.cancel()
+        self._pending.clear()
+        if self._transport is not None:
+            self._transport.abort()
+        self._transport, self._port = None, None
+
+    async def _start_session(self) -> None:
+        self._ready = False
+        try:
+            hello = await self.request(Hello(PROTOCOL_VERSION))
+        except DeviceError as exc:
+            if isinstance(exc, PicNackError):
+                raise
+            raise _LinkLostError(str(exc)) from None
+        assert isinstance(hello, HelloReply)
+        if hello.version != PROTOCOL_VERSION:
+            raise DeviceError(
+                f"the PIC speaks protocol version {hello.version}, this host {PROTOCOL_VERSION}; "
+                "flash the firmware matching firmware_proto/SPEC.md"
+            )
+        try:
+            await self._configure()
+        except PicNackError:
+            raise
+        except DeviceError as exc:
+            raise _LinkLostError(str(exc)) from None
+
+    async def _configure(self) -> None:
+        await self.request(SetWatchdog(self.settings.watchdog_ms))
+        for channel, lim in zip(Channel, self.settings.limits.in_order(), strict=True):
+            await self.request(
+                SetLimits(
+                    int(channel),
+                    lim.min_pulse_us,
+                    lim.max_pulse_us,
+                    lim.park_pulse_us,
+                    lim.max_slew_us,
+                )
+            )
+        status = await self.request(Heartbeat(0))
+        assert isinstance(status, Status)
+        if status.fault != FaultCode.NONE:
+            await self.request(ClearFault())
+            status = await self.request(Heartbeat(0))
+        assert isinstance(status, Status)
+        self._status.put(status)
+        self._fault_seen = False
+        self._unanswered_since_s = None
+        self._session += 1
+        self.stats.sessions += 1
+        self._ready = True
+        self._connected.set()
+
+    def _check_alive(self) -> str | None:
+        """Why the link must be reopened now, or None."""
+        port = self._port
+        if port is None or port.lost.is_set():
+            return self.stats.last_error or "the serial transport was lost"
+        device = self.settings.device
+        if not os.path.exists(device) or os.path.realpath(device) != self._opened_target:
+            return f"{device!r} vanished or now points elsewhere"
+        since = self._unanswered_since_s
+        if since is not None and self._clock.now_s() - since > self.settings.reply_timeout_ms / 1e3:
+            self.stats.reply_timeouts += 1
+            return f"no STATUS for {self.settings.reply_timeout_ms:g} ms"
+        return None
+
+    async def _supervise(self) -> None:
+        poll_s = min(0.01, self.settings.period_ms / 2e3)
+        while True:
+            reason = self._check_alive()
+            if reason is not None:
+                raise _LinkLostError(reason)
+            if self._fault_seen and self.settings.auto_clear_faults:
+                log.warning("PIC reports a latched fault; restarting the session")
+                await self._start_session()
+            await asyncio.sleep(poll_s)
+
+    async def run(self) -> None:
+        """Keep the link up forever: open, start a session, supervise, reconnect with
+        backoff. Raises only for what reconnecting cannot fix (a NACKed limit, a protocol
+        version mismatch)."""
+        try:
+            await self._keep_up()
+        finally:
+            self._close_port()
+
+    async def _keep_up(self) -> None:
+        backoff_s = self.settings.reconnect_min_ms / 1e3
+        while True:
+            try:
+                await self._open()
+                await self._start_session()
+                backoff_s = self.settings.reconnect_min_ms / 1e3
+                await self._supervise()
+            except _LinkLostError as exc:
+                self.stats.last_error = str(exc)
+                if self._session:
+                    log.warning("PIC link lost: %s; reconnecting in %.2f s", exc, backoff_s)
+            self._close_port()
+            if self._session:
+                self.stats.reconnects += 1
+            await asyncio.sleep(backoff_s)
+            backoff_s = min(backoff_s * 2, self.settings.reconnect_max_ms / 1e3)
