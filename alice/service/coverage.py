@@ -43,6 +43,7 @@ from alice.learning.rough_sets import CoverageRequest, CoverageResult, compute_n
 log = logging.getLogger(__name__)
 
 StartMethod = Literal["forkserver", "fork", "spawn"]
+_PRELOAD = ("alice.cli", "alice.learning.rough_sets", "alice.service.coverage")
 
 
 class CoverageSettings(BaseModel):
@@ -96,7 +97,10 @@ def _context(start_method: StartMethod) -> multiprocessing.context.BaseContext:
     context = multiprocessing.get_context(start_method)
     if start_method == "forkserver":
         # Workers fork from a server that already imported numpy and the rough-set code.
-        context.set_forkserver_preload(["alice.learning.rough_sets"])
+        # Each worker also re-runs the parent's main script (as __mp_main__); CPython 3.11's
+        # "__main__" preload never applies (it looks for a 'main_path' key that is not
+        # there), so the modules a main script imports are preloaded by name instead.
+        context.set_forkserver_preload(list(_PRELOAD))
     return context
 
 
