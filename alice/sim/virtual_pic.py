@@ -1,0 +1,241 @@
+"""``VirtualPic``: the simulated PIC behind a real pseudo-terminal.
+
+It runs ``PicModel`` in its own thread (``select`` on the pty master, a 2 ms tick), so the
+host opens the pty like a real serial port — by the stable symlink path this class keeps
+pointing at the current pty. Fault injection: drop, corrupt or delay replies, corrupt
+received bytes, reset the PIC mid-run, and unplug (close the pty, remove the symlink, and
+after a while open a new pty behind the same symlink so the host can reconnect).
+Every public method is thread-safe.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import queue
+import random
+import select
+import shutil
+import tempfile
+import threading
+import time
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from alice.errors import DeviceError
+from alice.servo.protocol import Pulses
+from alice.sim.virtual_pic_model import PicModel, PicSnapshot
+
+TICK_S = 0.002
+
+
+@dataclass(slots=True)
+class FaultSwitches:
+    """Fault injection, changeable at any time from any thread."""
+
+    drop_reply_rate: float = 0.0  # probability a reply frame is not sent
+    corrupt_byte_rate: float = 0.0  # probability each byte (either direction) gets a bit flip
+    delay_reply_ms: float = 0.0  # every reply goes out this late
+
+
+@dataclass(slots=True)
+class _Pty:
+    master: int
+    slave: int
+    slave_path: str
+
+
+class VirtualPic:
+    """The PIC simulator. ``start()`` returns the path to open; ``stop()`` ends it."""
+
+    def __init__(
+        self,
+        link_path: str | Path | None = None,
+        *,
+        servo_speed_us_per_s: float = 6000.0,
+        faults: FaultSwitches | None = None,
+        seed: int | None = None,
+    ) -> None:
+        self._tmpdir: str | None = None
+        if link_path is None:
+            self._tmpdir = tempfile.mkdtemp(prefix="alice-pic-")
+            link_path = Path(self._tmpdir) / "pic"
+        self.path = str(link_path)
+        self.faults = faults or FaultSwitches()
+        self._rng = random.Random(seed)
+        self._lock = threading.Lock()
+        self._model = PicModel(time.monotonic(), servo_speed_us_per_s)
+        self._commands: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._wake_r, self._wake_w = os.pipe()
+        self._pty: _Pty | None = None
+        self._replug_at_s: float | None = None
+        self._delayed: list[tuple[float, bytes]] = []
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.tx_dropped = 0
+
+    # --- lifecycle ------------------------------------------------------------------
+    def start(self) -> str:
+        """Open the pty, point ``path`` at it and start the PIC thread; returns ``path``."""
+        self._plug()
+        self._thread = threading.Thread(target=self._loop, name="virtual-pic", daemon=True)
+        self._thread.start()
+        return self.path
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self._unplug_now()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        if self._tmpdir is not None:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+
+    def __enter__(self) -> VirtualPic:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # --- what the simulation reads -------------------------------------------------------
+    def positions_us(self) -> tuple[float, ...]:
+        """Physical servo positions (pulse µs) in channel order: pan, tilt, grips, drive."""
+        with self._lock:
+            return tuple(ch.position_us for ch in self._model.channels)
+
+    def snapshot(self) -> PicSnapshot:
+        with self._lock:
+            return self._model.snapshot()
+
+    def applied_targets(self) -> list[Pulses]:
+        """Every SET_TARGETS the PIC applied (the newest 10 000)."""
+        with self._lock:
+            return list(self._model.applied_targets)
+
+    @property
+    def pty_path(self) -> str | None:
+        """The current pty slave (changes on every replug), None while unplugged."""
+        current = self._pty
+        return None if current is None else current.slave_path
+
+    # --- fault injection -------------------------------------------------------------------
+    def reset(self) -> None:
+        """Reboot the PIC now (limits and watchdog to defaults, fault RESET latched)."""
+        self._command(self._do_reset)
+
+    def unplug(self, down_s: float) -> None:
+        """Close the pty and remove the symlink; after ``down_s`` plug in a new pty."""
+        self._command(lambda: self._do_unplug(down_s))
+
+    def _command(self, action: Callable[[], None]) -> None:
+        if self._thread is None:
+            raise DeviceError("the virtual PIC is not running; call start() first")
+        self._commands.put(action)
+        self._wake()
+
+    def _wake(self) -> None:
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"!")
+
+    def _do_reset(self) -> None:
+        with self._lock:
+            frames = self._model.reset(time.monotonic())
+        self._send(frames, time.monotonic())
+
+    def _do_unplug(self, down_s: float) -> None:
+        self._unplug_now()
+        self._replug_at_s = time.monotonic() + down_s
+
+    # --- the pty ---------------------------------------------------------------------------
+    def _plug(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        self._pty = _Pty(master, slave, os.ttyname(slave))
+        tmp = f"{self.path}.tmp"
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        os.symlink(self._pty.slave_path, tmp)
+        os.replace(tmp, self.path)
+
+    def _unplug_now(self) -> None:
+        current, self._pty = self._pty, None
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.path)
+        if current is not None:
+            for fd in (current.master, current.slave):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._delayed.clear()
+
+    # --- the PIC thread -------------------------------------------------------------------
+    def _corrupt(self, data: bytes) -> bytes:
+        rate = self.faults.corrupt_byte_rate
+        if rate <= 0:
+            return data
+        out = bytearray(data)
+        for i in range(len(out)):
+            if self._rng.random() < rate:
+                out[i] ^= 1 << self._rng.randrange(8)
+        return bytes(out)
+
+    def _send(self, frames: list[bytes], now_s: float) -> None:
+        delay_s = self.faults.delay_reply_ms / 1e3
+        for frame in frames:
+            if self._rng.random() < self.faults.drop_reply_rate:
+                continue
+            if delay_s > 0:
+                self._delayed.append((now_s + delay_s, frame))
+            else:
+                self._write(frame)
+
+    def _write(self, frame: bytes) -> None:
+        current = self._pty
+        if current is None:
+            return
+        try:
+            os.write(current.master, self._corrupt(frame))
+        except (BlockingIOError, OSError):
+            self.tx_dropped += 1
+
+    def _read(self, current: _Pty) -> bytes:
+        try:
+            return os.read(current.master, 4096)
+        except (BlockingIOError, OSError):
+            return b""
+
+    def _poll(self, now_s: float) -> None:
+        while not self._commands.empty():
+            self._commands.get()()
+        if self._replug_at_s is not None and now_s >= self._replug_at_s:
+            self._replug_at_s = None
+            self._plug()
+        due = [frame for at_s, frame in self._delayed if at_s <= now_s]
+        self._delayed = [(at_s, frame) for at_s, frame in self._delayed if at_s > now_s]
+        for frame in due:
+            self._write(frame)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            current = self._pty
+            fds = [self._wake_r] if current is None else [self._wake_r, current.master]
+            readable, _, _ = select.select(fds, [], [], TICK_S)
+            now_s = time.monotonic()
+            if self._wake_r in readable:
+                os.read(self._wake_r, 4096)
+            out: list[bytes] = []
+            if current is not None and current.master in readable:
+                data = self._corrupt(self._read(current))
+                with self._lock:
+                    out += self._model.receive(data, now_s)
+            with self._lock:
+                out += self._model.advance(now_s)
+            self._send(out, now_s)
+            self._poll(now_s)
