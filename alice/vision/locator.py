@@ -28,9 +28,13 @@ class LostHysteresis:
 
     Between the two thresholds the previous decision stands, so a score hovering near one
     threshold does not flicker. The target starts lost: the first good match finds it.
+
+    Defaults from rendered scenes (docs/BENCHMARKS.md, Vision): with the target in view the
+    SSD score stays ≥ 0.5 at every decimation without illumination drift; with the target
+    out of view it is ≤ 0.05.
     """
 
-    def __init__(self, lose_below: float = 0.5, regain_above: float = 0.7) -> None:
+    def __init__(self, lose_below: float = 0.25, regain_above: float = 0.4) -> None:
         if not 0.0 <= lose_below <= regain_above <= 1.0:
             raise ConfigError(
                 "lost-target thresholds must satisfy 0 ≤ lose_below ≤ regain_above ≤ 1; "

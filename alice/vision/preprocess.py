@@ -4,7 +4,8 @@ Decimation by ``k`` replaces each k×k block of the grey image with its mean. Fa
 ``cv2.resize(INTER_AREA)`` halving, which OpenCV computes as the mean of the 2×2 block
 rounded to the nearest grey level. Factors 4 and 8 cascade that halving (3–6× faster on
 OpenCV 5.1 than a single INTER_AREA resize by 4 or 8, see docs/BENCHMARKS.md); each stage
-rounds, so a pixel may differ from the exact block mean by up to 1 grey level.
+rounds, so a pixel may differ from the exact block mean by up to 0.5 grey level per halving
+(1 at ×4, 1.5 at ×8).
 
 Coordinates: processed pixel ``j`` covers full-resolution pixels ``[j·k, j·k + k − 1]``,
 so its centre is at full-resolution ``j·k + (k − 1)/2`` (see ``to_full_px``).

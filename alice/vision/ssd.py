@@ -80,7 +80,7 @@ def ssd_surface(
 
 @dataclass(frozen=True, slots=True)
 class Minimum:
-    """The refined minimum of an SSD surface: placement (top-left, sub-pixel) and value."""
+    """The refined minimum of an SSD surface: placement (top-left, sub-pixel) and value there."""
 
     u_px: float
     v_px: float
@@ -95,17 +95,31 @@ def parabola_offset(left: float, centre: float, right: float) -> float:
     return float(np.clip((left - right) / (2.0 * curvature), -0.5, 0.5))
 
 
+def parabola_drop(left: float, centre: float, right: float, offset: float) -> float:
+    """How far the parabola through the three samples falls from ``centre`` at ``offset``."""
+    curvature = left - 2.0 * centre + right
+    slope = (right - left) / 2.0
+    return -(slope * offset + 0.5 * curvature * offset * offset)
+
+
 def refined_minimum(surface: FloatImage) -> Minimum:
     """The surface's lowest cell, refined to sub-pixel by a parabola along each axis.
 
-    At the surface's edge the refinement along that axis is skipped (offset 0).
+    ``ssd`` is the interpolated value at the refined position (the cell's value minus what
+    each axis's parabola falls by), so a target between pixel centres is not penalised for
+    the sampling phase. At the surface's edge that axis is not refined.
     """
     min_val, _, (u, v), _ = cv2.minMaxLoc(surface)
     h, w = surface.shape
     du = 0.0
     dv = 0.0
+    drop = 0.0
     if 0 < u < w - 1:
-        du = parabola_offset(float(surface[v, u - 1]), min_val, float(surface[v, u + 1]))
+        left, right = float(surface[v, u - 1]), float(surface[v, u + 1])
+        du = parabola_offset(left, min_val, right)
+        drop += parabola_drop(left, min_val, right, du)
     if 0 < v < h - 1:
-        dv = parabola_offset(float(surface[v - 1, u]), min_val, float(surface[v + 1, u]))
-    return Minimum(u + du, v + dv, float(min_val))
+        up, down = float(surface[v - 1, u]), float(surface[v + 1, u])
+        dv = parabola_offset(up, min_val, down)
+        drop += parabola_drop(up, min_val, down, dv)
+    return Minimum(u + du, v + dv, max(0.0, float(min_val) - drop))

@@ -1,0 +1,335 @@
+"""OpenCvCamera: ``cv2.VideoCapture`` read in a background thread, newest frame only.
+
+One *reader* thread per capture session opens the capture and reads frames as fast as the
+source delivers them (files are paced at their own frame rate), keeping only the newest.
+A *supervisor* thread watches it and ends the session when
+
+* opening or reading fails (device unplugged, end of file) → ``VANISHED``;
+* ``frozen_after_frames`` consecutive frames are identical → ``FROZEN``;
+* no new frame arrives for ``stale_after_ms`` → ``STALE`` (the reader may be stuck inside
+  ``read()``; it is abandoned, not joined, and drops its capture when ``read`` returns),
+
+then opens a new session after a back-off that doubles (up to ``backoff_max_s``) while
+sessions keep failing without delivering a frame. Every change is visible in ``health()``.
+The event loop only ever takes a lock for a pointer swap: ``wait_frame`` is woken through
+``loop.call_soon_threadsafe``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, Protocol, cast
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+
+from alice.errors import DeviceError
+from alice.messages import Frame
+from alice.vision.camera import CameraHealth, CameraState
+from alice.vision.sources import Source, SourceKind, parse_source
+
+Image = npt.NDArray[np.uint8]
+
+
+class Capture(Protocol):
+    """The part of ``cv2.VideoCapture`` the camera uses."""
+
+    def read(self) -> tuple[bool, Any]: ...  # (ok, BGR uint8 image or None)
+
+    def get(self, prop_id: int) -> float: ...
+
+    def release(self) -> None: ...
+
+
+Opener = Callable[[], Capture]
+
+
+class OpenCvCameraSettings(BaseModel):
+    """Requested capture format and the watchdog's limits."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    width_px: int | None = Field(default=None, ge=1)
+    height_px: int | None = Field(default=None, ge=1)
+    fps: float | None = Field(default=None, gt=0.0)
+    fps_tolerance: float = Field(default=0.1, ge=0.0)
+    stale_after_ms: float = Field(default=1000.0, gt=0.0)
+    frozen_after_frames: int = Field(default=30, ge=0)  # 0: never declare frozen
+    backoff_initial_s: float = Field(default=0.1, gt=0.0)
+    backoff_max_s: float = Field(default=5.0, gt=0.0)
+
+
+def open_video_capture(source: Source, settings: OpenCvCameraSettings) -> Capture:
+    """Open ``source`` with OpenCV, apply the requested format, and check what it gives."""
+    cap = cv2.VideoCapture(source.target)
+    if not cap.isOpened():
+        cap.release()
+        raise DeviceError(f"camera {source.text!r} cannot be opened; check it is connected")
+    if source.kind != SourceKind.FILE:
+        if settings.width_px is not None:
+            cap.set(cv2.CAP_PROP_FRAME_WIDTH, settings.width_px)
+        if settings.height_px is not None:
+            cap.set(cv2.CAP_PROP_FRAME_HEIGHT, settings.height_px)
+        if settings.fps is not None:
+            cap.set(cv2.CAP_PROP_FPS, settings.fps)
+    try:
+        check_format(source.text, cast(Capture, cap), settings)
+    except DeviceError:
+        cap.release()
+        raise
+    return cast(Capture, cap)
+
+
+def check_format(name: str, cap: Capture, settings: OpenCvCameraSettings) -> None:
+    """Raise ``DeviceError`` if the capture's size or frame rate differs from the request."""
+    w_px = round(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+    h_px = round(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    want_w = settings.width_px if settings.width_px is not None else w_px
+    want_h = settings.height_px if settings.height_px is not None else h_px
+    if (w_px, h_px) != (want_w, want_h):
+        raise DeviceError(
+            f"camera {name!r} gives {w_px}×{h_px} frames, but {want_w}×{want_h} was requested; "
+            f"request a size the device supports (v4l2-ctl --list-formats-ext) or omit it"
+        )
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    wanted = settings.fps
+    if wanted is not None and fps > 0 and abs(fps - wanted) > settings.fps_tolerance * wanted:
+        raise DeviceError(
+            f"camera {name!r} runs at {fps:g} fps, but {wanted:g} fps was requested; "
+            f"request a rate the device supports or omit it"
+        )
+
+
+class _Session:
+    """One opened capture and the thread reading it."""
+
+    def __init__(self) -> None:
+        self.stop = threading.Event()
+        self.ended = threading.Event()
+        self.frames = 0
+        self.end_state = CameraState.VANISHED
+        self.error = ""
+
+
+class OpenCvCamera:
+    """A V4L2 device, video file or stream behind the ``Camera`` protocol."""
+
+    def __init__(
+        self,
+        source: str,
+        settings: OpenCvCameraSettings | None = None,
+        *,
+        opener: Opener | None = None,
+    ) -> None:
+        self.source = parse_source(source)
+        self.settings = settings or OpenCvCameraSettings()
+        self._opener: Opener = opener or (lambda: open_video_capture(self.source, self.settings))
+        self._lock = threading.Lock()
+        self._newest: Frame | None = None
+        self._seq = 0
+        self._state = CameraState.STARTING
+        self._error = ""
+        self._reopen_count = 0
+        self._closing = threading.Event()
+        self._supervisor: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._arrived = asyncio.Event()
+
+    # -- lifecycle ------------------------------------------------------------------------
+    async def __aenter__(self) -> OpenCvCamera:
+        self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    def start(self) -> None:
+        """Start capturing (idempotent); call from the event loop that will wait on frames."""
+        if self._supervisor is not None:
+            return
+        self._loop = asyncio.get_running_loop()
+        self._arrived = asyncio.Event()
+        self._supervisor = threading.Thread(target=self._supervise, name="camera-supervisor")
+        self._supervisor.daemon = True
+        self._supervisor.start()
+
+    async def aclose(self) -> None:
+        self._closing.set()
+        if self._supervisor is not None:
+            await asyncio.to_thread(self._supervisor.join, 2.0)
+        with self._lock:
+            self._state = CameraState.CLOSED
+
+    # -- the Camera protocol ------------------------------------------------------------
+    def read(self) -> Frame:
+        with self._lock:
+            frame = self._newest
+        if frame is None:
+            raise DeviceError(f"camera {self.source.text!r} has delivered no frame yet")
+        return frame
+
+    async def wait_frame(
+        self, after_seq: int = 0, max_age_ms: float | None = None, timeout_ms: float | None = None
+    ) -> Frame:
+        loop = asyncio.get_running_loop()
+        deadline_s = None if timeout_ms is None else loop.time() + timeout_ms / 1000.0
+        while True:
+            with self._lock:
+                frame = self._newest
+            now_s = time.monotonic()
+            young = frame is not None and (
+                max_age_ms is None or (now_s - frame.t_s) * 1000.0 <= max_age_ms
+            )
+            if frame is not None and frame.seq > after_seq and young:
+                return frame
+            arrived = self._arrived
+            remaining_s = None if deadline_s is None else deadline_s - loop.time()
+            if remaining_s is not None and remaining_s <= 0:
+                raise DeviceError(self._timeout_message(after_seq, max_age_ms, timeout_ms))
+            try:
+                await asyncio.wait_for(arrived.wait(), remaining_s)
+            except TimeoutError:
+                continue
+
+    def health(self) -> CameraHealth:
+        with self._lock:
+            frame, state, error = self._newest, self._state, self._error
+            reopens, frames = self._reopen_count, self._seq
+        age_ms = None if frame is None else (time.monotonic() - frame.t_s) * 1000.0
+        if state == CameraState.OK and age_ms is not None and age_ms > self.settings.stale_after_ms:
+            state = CameraState.STALE
+        return CameraHealth(state, age_ms, frames, reopens, error)
+
+    def _timeout_message(
+        self, after_seq: int, max_age_ms: float | None, timeout_ms: float | None
+    ) -> str:
+        h = self.health()
+        age = "none yet" if h.last_frame_age_ms is None else f"{h.last_frame_age_ms:.0f} ms old"
+        fresh = "" if max_age_ms is None else f" and younger than {max_age_ms:g} ms"
+        return (
+            f"camera {self.source.text!r}: no frame after #{after_seq}{fresh} within "
+            f"{timeout_ms:g} ms (state {h.state.name}, newest frame {age}, "
+            f"{h.reopen_count} reopens, last error: {h.last_error or 'none'})"
+        )
+
+    # -- threads --------------------------------------------------------------------------
+    def _supervise(self) -> None:
+        backoff_s = self.settings.backoff_initial_s
+        first = True
+        while not self._closing.is_set():
+            if not first:
+                with self._lock:
+                    self._reopen_count += 1
+            first = False
+            session = _Session()
+            reader = threading.Thread(
+                target=self._read_session, args=(session,), name="camera-reader"
+            )
+            reader.daemon = True
+            reader.start()
+            self._watch(session)
+            session.stop.set()
+            if session.end_state != CameraState.STALE:
+                reader.join(timeout=1.0)  # a stale reader may be stuck in read(): abandon it
+            with self._lock:
+                if self._state != CameraState.CLOSED:
+                    self._state = session.end_state
+                self._error = session.error
+            backoff_s = (
+                self.settings.backoff_initial_s
+                if session.frames
+                else min(backoff_s * 2.0, self.settings.backoff_max_s)
+            )
+            self._closing.wait(backoff_s)
+
+    def _watch(self, session: _Session) -> None:
+        """Return when the session ended by itself, went stale, or the camera is closing."""
+        poll_s = min(0.05, self.settings.stale_after_ms / 4000.0)
+        started_s = time.monotonic()
+        while not self._closing.is_set():
+            if session.ended.wait(poll_s):
+                return
+            with self._lock:
+                newest = self._newest
+            delivered = newest is not None and session.frames > 0
+            last_s = max(newest.t_s, started_s) if newest is not None and delivered else started_s
+            silent_ms = (time.monotonic() - last_s) * 1000.0
+            if silent_ms > self.settings.stale_after_ms:
+                session.end_state = CameraState.STALE
+                session.error = f"no new frame for {silent_ms:.0f} ms; reopening"
+                return
+
+    def _read_session(self, session: _Session) -> None:
+        try:
+            cap = self._opener()
+        except DeviceError as exc:
+            session.error = str(exc)
+            session.ended.set()
+            return
+        except cv2.error as exc:
+            session.error = f"camera {self.source.text!r} failed to open: {exc}"
+            session.ended.set()
+            return
+        try:
+            self._read_frames(cap, session)
+        finally:
+            cap.release()
+            session.ended.set()
+
+    def _read_frames(self, cap: Capture, session: _Session) -> None:
+        period_s = 0.0
+        if not self.source.is_live:
+            fps = cap.get(cv2.CAP_PROP_FPS)
+            period_s = 1.0 / fps if fps > 0 else 1.0 / 30.0
+        next_s = time.monotonic()
+        previous: Image | None = None
+        repeats = 0
+        while not session.stop.is_set():
+            ok, image = cap.read()
+            if session.stop.is_set():
+                return
+            if not ok or image is None:
+                session.error = (
+                    f"camera {self.source.text!r} stopped delivering frames "
+                    f"(read failed or end of file); reopening"
+                )
+                return
+            image = cast(Image, image)
+            sample = image[::8, ::8]
+            same = previous is not None and np.array_equal(sample, previous)
+            repeats = repeats + 1 if same else 0
+            previous = sample.copy()
+            limit = self.settings.frozen_after_frames
+            if limit and repeats >= limit:
+                session.end_state = CameraState.FROZEN
+                session.error = (
+                    f"camera {self.source.text!r} repeated one frame {repeats} times; reopening"
+                )
+                return
+            if period_s:
+                next_s += period_s
+                session.stop.wait(max(0.0, next_s - time.monotonic()))
+            self._publish(image, session)
+
+    def _publish(self, image: Image, session: _Session) -> None:
+        with self._lock:
+            self._seq += 1
+            self._newest = Frame(image, self._seq, time.monotonic())
+            self._state = CameraState.OK
+            self._error = ""
+        session.frames += 1
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            # RuntimeError: the loop closed between the check and the call.
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._wake)
+
+    def _wake(self) -> None:
+        self._arrived.set()
+        self._arrived = asyncio.Event()
