@@ -85,7 +85,7 @@ class LinkStats:
     """Link counters for telemetry."""
 
     sessions: int = 0
-    reconnects: int = 0
+    reconnect_attempts: int = 0
     tx_frames: int = 0
     tx_bytes: int = 0
     rx_frames: int = 0
@@ -306,7 +306,7 @@ class SerialLink:
         for _, future in self._pending.values():
             future.cancel()
         self._pending.clear()
-        if self._transport is not None:
+        if self._transport is not None and not self._transport.is_closing():
             self._transport.abort()
         self._transport, self._port = None, None
 
@@ -400,11 +400,13 @@ class SerialLink:
                 backoff_s = self.settings.reconnect_min_ms / 1e3
                 await self._supervise()
             except _LinkLostError as exc:
+                was_up = self._ready
                 self.stats.last_error = str(exc)
-                if self._session:
-                    log.warning("PIC link lost: %s; reconnecting in %.2f s", exc, backoff_s)
+                if was_up:
+                    log.warning("PIC link lost: %s; reconnecting with backoff", exc)
+                else:
+                    log.debug("PIC link still down: %s; next try in %.2f s", exc, backoff_s)
             self._close_port()
-            if self._session:
-                self.stats.reconnects += 1
+            self.stats.reconnect_attempts += 1
             await asyncio.sleep(backoff_s)
             backoff_s = min(backoff_s * 2, self.settings.reconnect_max_ms / 1e3)
