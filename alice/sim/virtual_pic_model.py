@@ -84,13 +84,14 @@ class PicModel:
         self.reset(now_s, keep_positions=False)
 
     def reset(self, now_s: float, keep_positions: bool = True) -> list[bytes]:
-        """Reboot: default limits and watchdog, outputs at park, fault RESET latched. The
-        servos' physical positions stay where they are and move to park from there."""
+        """Reboot: default limits and watchdog, fault RESET latched. The firmware reads
+        each servo's position feedback and starts its output there (no jump); at first
+        power-up (``keep_positions=False``) everything starts at park."""
         positions = [ch.position_us for ch in self.channels]
         self.channels = [ChannelState() for _ in range(CHANNEL_COUNT)]
         if keep_positions:
             for ch, position in zip(self.channels, positions, strict=True):
-                ch.position_us = position
+                ch.position_us = ch.output_us = ch.target_us = position
         self.decoder = FrameDecoder()
         self.watchdog_ms = DEFAULT_WATCHDOG_MS
         self.watchdog = WatchdogState.DISARMED
