@@ -9,6 +9,7 @@ Scene coordinates: full-resolution pixels, x right and y up, origin at the canva
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -35,15 +36,16 @@ def sky(w_px: int, h_px: int, seed: int) -> BgrImage:
     """Vertical blue-to-pale gradient with low-frequency cloud texture."""
     top = np.array([190.0, 130.0, 60.0])
     horizon = np.array([235.0, 215.0, 195.0])
-    t = np.linspace(0.0, 1.0, h_px)[:, None, None]
-    img = top * (1.0 - t) + horizon * t
+    t = np.linspace(0.0, 1.0, h_px, dtype=np.float32)[:, None, None]
+    img = top.astype(np.float32) * (1.0 - t) + horizon.astype(np.float32) * t
     rng = np.random.default_rng(seed)
+    # clouds: a coarse random grid, smoothed at 1/8 scale, then enlarged (cheap and smooth)
     coarse = rng.random((max(2, h_px // 96), max(2, w_px // 96))).astype(np.float32)
-    clouds = cv2.GaussianBlur(
-        cv2.resize(coarse, (w_px, h_px), interpolation=cv2.INTER_CUBIC), (0, 0), 24
-    )
+    eighth = (max(1, w_px // 8), max(1, h_px // 8))
+    small = cv2.GaussianBlur(cv2.resize(coarse, eighth, interpolation=cv2.INTER_CUBIC), (0, 0), 3)
+    clouds = cv2.resize(small, (w_px, h_px), interpolation=cv2.INTER_LINEAR)
     cover = np.clip((clouds - 0.55) * 2.0, 0.0, 1.0)[:, :, None]
-    img = img * (1.0 - 0.35 * cover) + 245.0 * 0.35 * cover
+    img = img * (1.0 - 0.35 * cover) + np.float32(245.0 * 0.35) * cover
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
@@ -91,8 +93,9 @@ def draw_wires(canvas: BgrImage, anchors_px: list[tuple[int, int]], sag_px: int)
         cv2.polylines(canvas, [pts], False, (40, 40, 45), 2, cv2.LINE_AA)
 
 
+@functools.lru_cache(maxsize=4)
 def background(w_px: int, h_px: int, seed: int = 0) -> BgrImage:
-    """The whole static scene: sky, a tower left of centre, two wires from its crossarm.
+    """The whole static scene (cached, read-only): sky, a tower, two wires from its crossarm.
 
     The tower stands 360 px left of the scene origin and the wires run above y = +250, so
     a target moving within ~230 px of the origin (the Table I circle is 200 px at ×4) is
@@ -105,6 +108,7 @@ def background(w_px: int, h_px: int, seed: int = 0) -> BgrImage:
     arm_y = draw_tower(canvas, base_x_px=base_x, top_y_px=top_y, width_px=tower_w)
     anchors = [(base_x - 2 * tower_w, arm_y), (base_x + 2 * tower_w, arm_y)]
     draw_wires(canvas, anchors, sag_px=60)
+    canvas.flags.writeable = False  # cached and shared: views copy what they show
     return canvas
 
 
