@@ -94,12 +94,13 @@ def _rejected_answer(_request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=409)
 
 
-def _bearer_guard(token: ApiToken, failures: Counter[str]) -> Any:
-    scheme = HTTPBearer(auto_error=False, description="the robot's API token")
+_BEARER = HTTPBearer(auto_error=False, description="the robot's API token")
 
+
+def _bearer_guard(token: ApiToken, failures: Counter[str]) -> Any:
     async def require_token(
         request: Request,
-        _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(scheme)],
+        _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_BEARER)],
     ) -> None:
         if not token.matches(request.headers.get("authorization")):
             failures["auth"] += 1
@@ -374,16 +375,37 @@ class UvicornApiServer(uvicorn.Server):
         yield
 
     def bind(self) -> socket.socket:
-        """Listen on host:port, or raise a ConfigError naming both."""
-        host, port = self._settings.host, self._settings.port
-        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        """Listen on host:port, or raise a ConfigError naming both.
+
+        The socket is made with ``IPPROTO_TCP`` explicitly: asyncio only sets TCP_NODELAY on
+        accepted sockets whose protocol says TCP, and ``socket.create_server`` leaves it 0,
+        which costs every response a 40 ms Nagle/delayed-ACK stall.
+        """
+        host, port = self._settings.host.strip("[]"), self._settings.port
         try:
-            sock = socket.create_server((host.strip("[]"), port), family=family)
+            family, kind, proto, _, address = socket.getaddrinfo(
+                host,
+                port,
+                type=socket.SOCK_STREAM,
+                proto=socket.IPPROTO_TCP,
+                flags=socket.AI_PASSIVE,
+            )[0]
+            sock = socket.socket(family, kind, proto)
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                if family == socket.AF_INET6:
+                    sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+                sock.bind(address)
+                sock.listen(self.config.backlog)
+            except OSError:
+                sock.close()
+                raise
         except OSError as exc:
             raise ConfigError(
                 f"control API cannot listen on {host}:{port}: {exc.strerror or exc}; choose "
                 "another [api] port / host, or stop whatever holds that port"
             ) from None
+        sock.setblocking(False)
         self.bound_port = int(sock.getsockname()[1])
         return sock
 
