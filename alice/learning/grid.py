@@ -60,10 +60,17 @@ class ActionSet:
     include_zero: bool
     steps: IntArray = field(init=False, repr=False, compare=False)
 
+    step_table: IntArray = field(init=False, repr=False, compare=False)
+    move_table: IntArray = field(init=False, repr=False, compare=False)
+
     def __post_init__(self) -> None:
         first = 0 if self.include_zero else 1
         steps = np.arange(first, self.max_move_steps + 1, dtype=np.int64)
+        table = np.tile(steps, (N_STATES, 1))
+        table[GOAL_STATE] = 0
         object.__setattr__(self, "steps", steps)  # servo steps of each action index
+        object.__setattr__(self, "step_table", table)  # (9, A): steps of (state, action)
+        object.__setattr__(self, "move_table", STATE_DIRECTION[:, None, :] * table[:, :, None])
 
     @classmethod
     def from_params(cls, params: LearningParams) -> ActionSet:
@@ -86,11 +93,11 @@ class ActionSet:
 
     def step_counts(self, states: IntArray, actions: IntArray) -> IntArray:
         """Servo steps taken by each (state, action): 0 for hold in S4."""
-        return np.where(states == GOAL_STATE, 0, self.steps[actions])
+        return np.asarray(self.step_table[states, actions])
 
-    def moves(self, states: IntArray, step_counts: IntArray) -> IntArray:
+    def moves(self, states: IntArray, actions: IntArray) -> IntArray:
         """(pan_steps, tilt_steps) per run, shape (B, 2), x right / y up."""
-        return STATE_DIRECTION[states] * step_counts[:, None]
+        return np.asarray(self.move_table[states, actions])
 
 
 def max_distance_px(width_px: int, height_px: int) -> float:

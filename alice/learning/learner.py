@@ -83,7 +83,13 @@ class BatchLearner:
         self._s: IntArray | None = None
         self._a: IntArray = np.zeros(self.batch, dtype=np.int64)
         self._steps: IntArray = np.zeros(self.batch, dtype=np.int64)
+        self._transitions = 0
         self._configure(params)
+
+    @property
+    def rough_feedback(self) -> BoolArray:
+        """Which runs use rough feedback (a copy), shape (B,)."""
+        return self._rf.copy()
 
     # ------------------------------------------------------------------ configuration
     def _configure(self, params: LearningParams) -> None:
@@ -136,15 +142,13 @@ class BatchLearner:
             ended = self._close_transition(t, self._steps, u)
         steps = self._actions.step_counts(s2, a2)
         self._s, self._a, self._steps = s2, a2, steps
-        return BatchStep(s2, a2, steps, self._actions.moves(s2, steps), r, ended)
+        return BatchStep(s2, a2, steps, self._actions.moves(s2, a2), r, ended)
 
     def _close_transition(self, t: Transition, steps: IntArray, u: FloatArray) -> BoolArray:
         """Ethogram row for (s, a, r), then the episode rule; returns the runs that ended."""
         assert self._controller is not None
         self.episode_length += 1
-        p = self.params
-        active = u[:, U_ETHOGRAM] < p.ethogram_p if p.ethogram == "bernoulli" else None
-        self._ethogram.record(self.episode_length - 1, t.s, steps, t.r, active)
+        self._record(t, steps, u)
         v_s = self._controller.values(t.s)
         v_s2 = self._controller.values(t.s2)
         ended = episode_ends(self.episode_length, v_s, v_s2, self.params.t_min, self.params.t_max)
@@ -155,6 +159,19 @@ class BatchLearner:
             self.episode_length[ended] = 0
             self.episodes_completed += ended
         return ended
+
+    def _record(self, t: Transition, steps: IntArray, u: FloatArray) -> None:
+        """Offer the transition to the ethogram; its t column is the run's step count.
+
+        Every-k sampling keeps the steps whose count is a multiple of k — the same steps for
+        every run of a batch, so the other steps skip the ethogram entirely.
+        """
+        p = self.params
+        self._transitions += 1
+        if p.ethogram == "every_k" and self._transitions % p.ethogram_k:
+            return
+        active = u[:, U_ETHOGRAM] < p.ethogram_p if p.ethogram == "bernoulli" else None
+        self._ethogram.record(self._transitions, t.s, steps, t.r, active)
 
     # ------------------------------------------------------------------ rough feedback
     def take_coverage_request(self, i: int, tag: str = "") -> CoverageRequest | None:

@@ -1,0 +1,282 @@
+"""``alice experiment table1 | sweep``: the paper's Table I and the sensitivity runs.
+
+``table1`` runs 7 algorithms × 5 columns × N seeds, prints the table beside the paper's
+numbers and the claims check, and writes results.json / results.csv / report.md / PNG plots
+into ``--out``. ``sweep NAME`` runs one sensitivity study (see ``alice.experiments.sweeps``).
+Parameters come from the defaults, an optional TOML file (``--config``, table
+``[learning]``) and ``--set field=value`` overrides, all validated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import shlex
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from alice.config import read_toml
+from alice.errors import ConfigError
+from alice.experiments import sweeps
+from alice.experiments.claims import check_claims
+from alice.experiments.engine import RunRecord, run_specs, total_steps
+from alice.experiments.plots import error_over_time, table_bars
+from alice.experiments.report import (
+    algorithms_in,
+    cells_of,
+    columns_in,
+    mean_sd,
+    write_report,
+    write_results,
+)
+from alice.experiments.table1 import (
+    COLUMN_NAMES,
+    COLUMNS,
+    PAPER_NOTES,
+    PAPER_RMS_PX,
+    RunSpec,
+    plan_table1,
+)
+from alice.learning.params import ALGORITHM_NAMES, LearningParams, load_params, parse_algorithm
+
+PERCEPTIONS = ("geometric", "image")
+IMAGE_MODULE = "alice.experiments.image_perception"
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
+    return value
+
+
+def _common(parser: argparse.ArgumentParser, default_seeds: int, default_out: str) -> None:
+    parser.add_argument("--seeds", type=_positive_int, default=default_seeds, help="seeds per cell")
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds run first..first+N-1")
+    parser.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
+    parser.add_argument("--out", type=Path, default=Path(default_out), help="output directory")
+    parser.add_argument("--config", type=Path, help="TOML file with a [learning] table")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override one learning parameter, e.g. --set alpha=0.2 (repeatable)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="experiment", required=True, metavar="{table1,sweep}")
+    t1 = sub.add_parser("table1", help="reproduce Table I (7 algorithms × 5 columns)")
+    _common(t1, 5, "out/table1")
+    t1.add_argument("--perception", choices=PERCEPTIONS, default="geometric")
+    t1.add_argument("--algorithms", help=f"comma-separated subset of: {', '.join(ALGORITHM_NAMES)}")
+    t1.add_argument("--columns", help=f"comma-separated subset of: {', '.join(COLUMN_NAMES)}")
+    sw = sub.add_parser("sweep", help="a sensitivity study or the long runs")
+    sw.add_argument("name", choices=[*sweeps.SWEEPS, "all"], help="which study")
+    _common(sw, 5, "out/sweeps")
+    return parser
+
+
+# ---------------------------------------------------------------------- parameters
+
+
+def _parse_value(text: str) -> Any:
+    lowered = text.strip().lower()
+    if lowered in {"true", "false"}:
+        return lowered == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            continue
+    return text
+
+
+def learning_params(config: Path | None, overrides: Sequence[str]) -> LearningParams:
+    """Defaults ← ``[learning]`` of the TOML file ← ``--set`` overrides, validated."""
+    data: dict[str, Any] = {}
+    source = "--set"
+    if config is not None:
+        document = read_toml(config)
+        table = document.get("learning", {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{config}: [learning] must be a table, got {type(table).__name__}")
+        data.update(table)
+        source = f"{config} [learning] / --set"
+    for item in overrides:
+        field, sep, value = item.partition("=")
+        if not sep or not field.strip():
+            raise ConfigError(f"--set expects FIELD=VALUE (e.g. alpha=0.2), got {item!r}")
+        data[field.strip()] = _parse_value(value)
+    return load_params(data, source)
+
+
+def _subset(text: str | None, allowed: Sequence[str], what: str) -> list[str]:
+    if not text:
+        return list(allowed)
+    chosen = [t.strip() for t in text.split(",") if t.strip()]
+    for name in chosen:
+        if name not in allowed:
+            raise ConfigError(
+                f"--{what}: unknown {what[:-1]} {name!r}; allowed: {', '.join(allowed)}"
+            )
+    return chosen
+
+
+# ---------------------------------------------------------------------- running
+
+
+def run_with_progress(
+    specs: Sequence[RunSpec],
+    jobs: int,
+    quiet: bool,
+    runner: Callable[..., list[RunRecord]] = run_specs,
+    label: str = "runs",
+) -> tuple[list[RunRecord], float]:
+    """Run specs under a rich progress bar (controller steps); returns records and wall s."""
+    start = time.perf_counter()
+    if quiet:
+        return runner(specs, jobs=jobs), time.perf_counter() - start
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("steps"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=Console(stderr=True), transient=False) as bar:
+        task = bar.add_task(f"{label} ({len(specs)} runs)", total=total_steps(specs))
+        records = runner(specs, jobs=jobs, progress=lambda n: bar.advance(task, n))
+        bar.update(task, completed=total_steps(specs))
+    return records, time.perf_counter() - start
+
+
+def _image_runner() -> Callable[..., list[RunRecord]]:
+    if importlib.util.find_spec(IMAGE_MODULE) is None:
+        raise ConfigError(
+            "--perception image: image perception is not installed"
+            f" ({IMAGE_MODULE} is missing); use --perception geometric"
+        )
+    module = importlib.import_module(IMAGE_MODULE)
+    runner: Callable[..., list[RunRecord]] = module.run_specs
+    return runner
+
+
+def print_table(records: Sequence[RunRecord], console: Console, title: str) -> None:
+    """Each cell: the simulation's mean ± sd, and under it the paper's number when it states
+    one (· when it gives only a ranking, see report.md)."""
+    table = Table(title=title, caption="sim: mean ± sd px; dim: the paper's text")
+    table.add_column("algorithm", style="bold", no_wrap=True)
+    for column in columns_in(records):
+        table.add_column(column, justify="right", no_wrap=True)
+    cells = cells_of(records)
+    for algorithm in algorithms_in(records):
+        row = [algorithm.canonical]
+        for column in columns_in(records):
+            values = cells.get((algorithm, column))
+            sim = mean_sd(values).replace(" ", "") if values is not None else "—"
+            paper = PAPER_RMS_PX.get((algorithm, column))
+            note = (
+                f"{paper:.2f}"
+                if paper is not None
+                else ("·" if (algorithm, column) in PAPER_NOTES else "")
+            )
+            row.append(f"{sim}\n[dim]{note}[/]" if note else sim)
+        table.add_row(*row)
+    console.print(table)
+
+
+def _config(args: argparse.Namespace, params: LearningParams, seeds: list[int]) -> dict[str, Any]:
+    return {
+        "experiment": args.experiment,
+        "seeds": seeds,
+        "perception": getattr(args, "perception", "geometric"),
+        "params": params.model_dump(),
+        "columns": {
+            name: {
+                "trajectory": s.trajectory,
+                "speed_px": list(s.speed_px),
+                "noise": s.noise,
+                "duration_s": s.duration_s,
+                "n_steps": s.n_steps,
+            }
+            for name, s in COLUMNS.items()
+        },
+        "timing": {"tick_s": 0.010, "target_period_s": 0.050, "control_period_s": 0.020},
+    }
+
+
+def run_table1(args: argparse.Namespace) -> int:
+    params = learning_params(args.config, args.overrides)
+    algorithms = [
+        parse_algorithm(a) for a in _subset(args.algorithms, ALGORITHM_NAMES, "algorithms")
+    ]
+    columns = _subset(args.columns, COLUMN_NAMES, "columns")
+    runner = _image_runner() if args.perception == "image" else run_specs
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    specs = plan_table1(seeds, params, algorithms, columns)
+    console = Console()
+    records, wall_s = run_with_progress(specs, args.jobs, args.quiet, runner, "table1")
+    claims = check_claims(cells_of(records))
+    out: Path = args.out
+    write_results(out, _config(args, params, seeds), records, claims)
+    table_bars(records, out / "table1.png")
+    error_over_time(records, out)
+    command = "alice experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    write_report(out, title="Table I reproduction", command=command, records=records, claims=claims)
+    print_table(records, console, f"Table I — {len(seeds)} seeds, RMS px (mean ± sd)")
+    _print_claims(console, claims)
+    steps = total_steps(specs)
+    console.print(
+        f"{len(specs)} runs, {steps:,} controller steps in {wall_s:.1f} s"
+        f" ({steps / wall_s / 1e6:.2f} M steps/s, --jobs {args.jobs}); wrote {out}/"
+    )
+    return 0
+
+
+def _print_claims(console: Console, claims: Sequence[Any]) -> None:
+    table = Table(title="Claims of the paper, checked in simulation")
+    for name in ("claim", "verdict", "gap px", "p"):
+        table.add_column(name, justify="right" if name in {"gap px", "p"} else "left")
+    colours = {"holds": "green", "does not hold": "red", "inconclusive": "yellow"}
+    for c in claims:
+        colour = colours[c.verdict]
+        table.add_row(
+            c.claim.text,
+            f"[{colour}]{c.verdict}[/]",
+            f"{c.weakest.diff_px:+.2f}",
+            f"{c.weakest.p_value:.2g}",
+        )
+    console.print(table)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.experiment == "table1":
+        return run_table1(args)
+    params = learning_params(args.config, args.overrides)
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    names = list(sweeps.SWEEPS) if args.name == "all" else [args.name]
+    console = Console()
+    for name in names:
+        study = sweeps.SWEEPS[name]
+        specs = study.plan(seeds, params)
+        records, wall_s = run_with_progress(specs, args.jobs, args.quiet, label=name)
+        path = sweeps.write_sweep(args.out / name, study, records, wall_s)
+        print_table(records, console, f"{study.title} — {len(seeds)} seeds")
+        console.print(f"{name}: {len(specs)} runs in {wall_s:.1f} s; wrote {path}")
+    return 0

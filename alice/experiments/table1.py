@@ -1,0 +1,100 @@
+"""Table I of the paper: its five columns, what the paper reports, and the run plan.
+
+The columns follow SPEC §6. The paper's own table is not in our copy; ``PAPER_RMS_PX``
+holds the numbers its text states (None where it gives only a ranking), and
+``alice.experiments.claims`` holds the rankings.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from alice.learning.params import Algorithm, LearningParams
+from alice.sim.geometric import Scenario
+
+COLUMNS: dict[str, Scenario] = {
+    "1min": Scenario(duration_s=60.0),
+    "5min": Scenario(duration_s=300.0),
+    "speed": Scenario(speed_px=(10.0, 10.0), duration_s=300.0),
+    "random": Scenario(trajectory="random", duration_s=300.0),
+    "noise": Scenario(noise=True, duration_s=300.0),
+}
+COLUMN_NAMES: tuple[str, ...] = tuple(COLUMNS)
+ALGORITHMS: tuple[Algorithm, ...] = tuple(Algorithm)
+
+# The text's numbers, px (SPEC §6 "What the paper reports").
+PAPER_RMS_PX: dict[tuple[Algorithm, str], float] = {
+    (Algorithm.CLASSICAL, "5min"): 4.2,
+    (Algorithm.CLASSICAL, "noise"): 3.95,
+    (Algorithm.ACTOR_CRITIC, "5min"): 3.2,
+    (Algorithm.ACTOR_CRITIC, "speed"): 3.7,
+    (Algorithm.ACTOR_CRITIC, "random"): 2.4,
+    (Algorithm.ACTOR_CRITIC, "noise"): 3.05,
+    (Algorithm.RF_Q_LEARNING, "5min"): 3.0,
+    (Algorithm.RF_Q_LEARNING, "random"): 2.4,
+    (Algorithm.RF_Q_LEARNING, "noise"): 3.18,
+}
+# The text's qualitative statements per cell, for the printed table.
+PAPER_NOTES: dict[tuple[Algorithm, str], str] = {
+    (Algorithm.CLASSICAL, "speed"): "worse than all but Q",
+    (Algorithm.ACTOR_CRITIC, "1min"): "lowest (with sarsa)",
+    (Algorithm.SARSA, "1min"): "lowest (with AC)",
+    (Algorithm.Q_LEARNING, "1min"): "highest, erratic",
+    (Algorithm.Q_LEARNING, "speed"): "worse than classical",
+    (Algorithm.RF_Q_LEARNING, "1min"): "0.1–0.2 below Q",
+    (Algorithm.RF_ACTOR_CRITIC, "1min"): "0.1–0.2 below AC",
+}
+
+
+def stream_key(name: str) -> int:
+    """A stable 32-bit number for a name (column, variant) to key random streams."""
+    return zlib.crc32(name.encode("utf-8"))
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run: an algorithm on a scenario with a seed (and the parameters it learns with).
+
+    ``column`` labels the run (a Table I column, or a sweep's variant); ``world_key`` (the
+    column unless given) keys its random streams. The world (trajectory, noise) depends on
+    (seed, world_key) only, so every algorithm — and every variant of a sweep — sees the same
+    worlds; the controller's stream depends on (seed, world_key, update rule), so an RF
+    variant and its base share their random numbers and differ only through ν̄.
+    """
+
+    algorithm: Algorithm
+    column: str
+    seed: int
+    scenario: Scenario
+    params: LearningParams = field(default_factory=LearningParams)
+    variant: str = ""
+    world_key: str = ""
+
+    def _key(self) -> list[int]:
+        return [self.seed, stream_key(self.world_key or self.column)]
+
+    def world_seed(self) -> np.random.SeedSequence:
+        return np.random.SeedSequence(self._key())
+
+    def controller_seed(self) -> np.random.SeedSequence:
+        return np.random.SeedSequence([*self._key(), 1000 + int(self.algorithm.base)])
+
+
+def plan_table1(
+    seeds: Sequence[int],
+    params: LearningParams | None = None,
+    algorithms: Sequence[Algorithm] = ALGORITHMS,
+    columns: Sequence[str] = COLUMN_NAMES,
+) -> list[RunSpec]:
+    """Every (algorithm, column, seed) of Table I."""
+    p = params or LearningParams()
+    return [
+        RunSpec(algorithm, column, seed, COLUMNS[column], p)
+        for algorithm in algorithms
+        for column in columns
+        for seed in seeds
+    ]
