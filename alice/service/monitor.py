@@ -103,7 +103,8 @@ def decode_sample(
     try:
         record = _parse_record(kind, payload, attachment)
     except (ValueError, ValidationError) as exc:
-        reason = str(exc).splitlines()[0] if isinstance(exc, ValueError) else _first_error(exc)
+        # (ValidationError is a ValueError too: check it first for a one-line reason)
+        reason = _first_error(exc) if isinstance(exc, ValidationError) else str(exc)
         return MonitorMessage(kind, key, robot_id, rx_unix_s, payload, attachment, error=reason)
     return MonitorMessage(kind, key, robot_id, rx_unix_s, payload, attachment, record=record)
 
