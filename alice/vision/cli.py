@@ -64,10 +64,20 @@ def parse_region(text: str) -> Region | None:
     return Region(x, y, w, h)
 
 
-def make_locator(args: argparse.Namespace, template: Template) -> Locator:
+def check_args(args: argparse.Namespace) -> None:
+    """Reject bad options before any file is opened."""
+    if args.template is None and args.lock_on is None:
+        raise ConfigError("give --template FILE, or --lock-on X,Y,W,H|centre to cut one")
     if args.decimate not in DECIMATION_FACTORS:
         allowed = ", ".join(map(str, DECIMATION_FACTORS))
         raise ConfigError(f"--decimate must be one of {allowed}; got {args.decimate}")
+    if args.max_frames is not None and args.max_frames < 1:
+        raise ConfigError(f"--max-frames must be ≥ 1; got {args.max_frames}")
+    if args.search_radius is not None and args.search_radius < 1:
+        raise ConfigError(f"--search-radius must be ≥ 1 processed pixel; got {args.search_radius}")
+
+
+def make_locator(args: argparse.Namespace, template: Template) -> Locator:
     if args.method == "grey":
         return GreyLevelLocator(template, args.decimate)
     return TemplateLocator(template, args.decimate, search_radius_px=args.search_radius)
@@ -167,10 +177,7 @@ def open_csv(path: Path | None) -> TextIO | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.template is None and args.lock_on is None:
-        raise ConfigError("give --template FILE, or --lock-on X,Y,W,H|centre to cut one")
-    if args.max_frames is not None and args.max_frames < 1:
-        raise ConfigError(f"--max-frames must be ≥ 1; got {args.max_frames}")
+    check_args(args)
     source = None if Path(args.source).is_dir() else parse_source(args.source)
     live = source is not None and source.kind != SourceKind.FILE
     if live and args.max_frames is None:
