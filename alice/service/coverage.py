@@ -107,6 +107,11 @@ def _context(start_method: StartMethod) -> multiprocessing.context.BaseContext:
 _WARM_UP = CoverageRequest(np.zeros((0, 4), dtype=np.float64))
 
 
+def _worker_init() -> None:
+    """In the worker: leave Ctrl-C to the daemon (a terminal sends SIGINT to the group)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class ProcessCoveragePool:
     """One worker process running ``compute_nu_bar``; replaced whenever it breaks."""
 
@@ -138,7 +143,9 @@ class ProcessCoveragePool:
                 await self._launch()
 
     async def _launch(self) -> None:
-        pool = ProcessPoolExecutor(max_workers=1, mp_context=_context(self.start_method))
+        pool = ProcessPoolExecutor(
+            max_workers=1, mp_context=_context(self.start_method), initializer=_worker_init
+        )
         loop = asyncio.get_running_loop()
         try:
             self._worker_pid = await loop.run_in_executor(pool, os.getpid)

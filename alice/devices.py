@@ -1,0 +1,141 @@
+"""The one place that decides between real and simulated hardware.
+
+``open_devices(settings)`` yields a ``Devices`` bundle: a camera (``Camera`` protocol) and
+a PIC link (``SerialLink``, the ``ServoLink`` protocol). With nothing configured — the
+default — both are simulated: a ``VirtualPic`` runs behind a real pseudo-terminal that the
+``SerialLink`` opens like a serial port, and a ``SimCamera`` renders what a camera on the
+virtual servos would see of an insulator moving on a SPEC §6 trajectory. Nothing else in
+alice knows which is which.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from alice.clock import Clock, MonotonicClock
+from alice.service.settings import AliceSettings, SimSettings
+from alice.servo.limits import us_to_steps
+from alice.servo.protocol import Channel
+from alice.servo.serial_link import SerialLink
+from alice.sim.sim_camera import SimCamera
+from alice.sim.trajectories import circle_path, diamond_path, random_walk_draws, random_walks
+from alice.sim.virtual_pic import VirtualPic
+from alice.vision.camera import Camera
+from alice.vision.opencv_camera import OpenCvCamera
+
+MOVE_PERIOD_S = 0.050  # SPEC §6: the target moves every 50 ms
+PoseFn = Callable[[], tuple[float, float]]
+
+
+@dataclass(frozen=True, slots=True)
+class Devices:
+    """What the daemon drives; ``pic`` is the simulator when the PIC is simulated."""
+
+    camera: Camera
+    link: SerialLink
+    pic: VirtualPic | None
+    description: str
+
+
+def target_path(sim: SimSettings, n_moves: int) -> npt.NDArray[np.float64]:
+    """The target's positions (servo steps, x right / y up) for ``n_moves`` moves, shifted
+    so it starts at (0, 0): the camera starts centred on the target (SPEC §6)."""
+    if sim.trajectory == "still":
+        return np.zeros((1, 2))
+    if sim.trajectory == "circle":
+        path = circle_path(n_moves, sim.speed_px, sim.radius_px)
+    elif sim.trajectory == "diamond":
+        path = diamond_path(n_moves, sim.speed_px, sim.radius_px)
+    else:
+        redraw, signs = random_walk_draws(n_moves, 0.2, np.random.default_rng(sim.seed))
+        path = random_walks(redraw[None], signs[None], sim.speed_px, sim.radius_px)[0]
+    return np.asarray(path - path[0], dtype=np.float64)
+
+
+class SimTarget:
+    """Where the insulator is now (camera pixels, x right / y up); moves every 50 ms.
+
+    The path starts at the first call (the first frame: the camera starts centred on the
+    target) and is precomputed for ``sim.path_minutes``, then repeats.
+    """
+
+    def __init__(self, sim: SimSettings, full_px_per_step: float, clock: Clock) -> None:
+        n_moves = max(1, math.ceil(sim.path_minutes * 60.0 / MOVE_PERIOD_S))
+        self._path = target_path(sim, n_moves) * full_px_per_step
+        self._clock = clock
+        self._t0_s: float | None = None
+
+    def __call__(self) -> tuple[float, float]:
+        now_s = self._clock.now_s()
+        if self._t0_s is None:
+            self._t0_s = now_s
+        k = int((now_s - self._t0_s) / MOVE_PERIOD_S) % len(self._path)
+        x, y = self._path[k]
+        return float(x), float(y)
+
+
+def servo_pose(positions_us: Callable[[], tuple[float, ...]], settings: AliceSettings) -> PoseFn:
+    """The camera's pose (camera pixels, x right / y up) from the servo positions."""
+    pan, tilt = settings.servo.limits.pan, settings.servo.limits.tilt
+    scale = settings.loop.full_px_per_servo_step
+
+    def pose() -> tuple[float, float]:
+        us = positions_us()
+        return (
+            us_to_steps(pan, us[Channel.PAN]) * scale,
+            us_to_steps(tilt, us[Channel.TILT]) * scale,
+        )
+
+    return pose
+
+
+def _reported_positions(
+    link: SerialLink, settings: AliceSettings
+) -> Callable[[], tuple[float, ...]]:
+    """Servo positions from the real PIC's STATUS (park pulses before the first)."""
+    park = tuple(float(lim.park_pulse_us) for lim in settings.servo.limits.in_order())
+
+    def positions() -> tuple[float, ...]:
+        status = link.status()
+        return park if status is None else tuple(float(p) for p in status.value.pulse_us)
+
+    return positions
+
+
+@contextlib.asynccontextmanager
+async def open_devices(
+    settings: AliceSettings, clock: Clock | None = None
+) -> AsyncIterator[Devices]:
+    """Open the camera and the PIC link that ``settings`` ask for; close them on exit."""
+    clock = clock or MonotonicClock()
+    async with contextlib.AsyncExitStack() as stack:
+        pic: VirtualPic | None = None
+        servo = settings.servo
+        if settings.devices.pic == "sim":
+            pic = VirtualPic(
+                servo_speed_us_per_s=settings.sim.servo_speed_us_per_s, seed=settings.sim.seed
+            )
+            servo = servo.model_copy(update={"device": pic.start()})
+            stack.callback(pic.stop)
+        link = await stack.enter_async_context(SerialLink(servo, clock))
+        camera: Camera
+        if settings.devices.camera == "sim":
+            positions = pic.positions_us if pic is not None else _reported_positions(link, settings)
+            target = SimTarget(settings.sim, settings.loop.full_px_per_servo_step, clock)
+            camera = SimCamera(servo_pose(positions, settings), target, settings.sim.camera, clock)
+        else:
+            opencv = OpenCvCamera(settings.devices.camera_source, settings.devices.opencv)
+            camera = await stack.enter_async_context(opencv)
+        stack.push_async_callback(camera.aclose)
+        description = (
+            f"camera: {settings.devices.camera}"
+            f"{'' if settings.devices.camera == 'sim' else ' ' + settings.devices.camera_source}"
+            f", PIC: {'VirtualPic on ' + str(servo.device) if pic else servo.device}"
+        )
+        yield Devices(camera, link, pic, description)

@@ -1,0 +1,54 @@
+"""``alice run [--config FILE] [--sim]``: the onboard service."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import os
+import sys
+
+from alice.service.settings import load_settings
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description=(
+            "Run the onboard service: camera → locator → controller → 20 ms servo cycle, with "
+            "Zenoh telemetry, the HTTP control API and ν̄ in a worker process. With no hardware "
+            "configured it runs on the embedded simulation. Settings: defaults ← --config FILE "
+            "← ALICE_<SECTION>__<KEY> environment variables."
+        ),
+    )
+    parser.add_argument("--config", metavar="FILE", help="TOML settings file (see deploy/)")
+    parser.add_argument(
+        "--sim", action="store_true", help="simulate every device, whatever the config says"
+    )
+    parser.add_argument(
+        "--log-level",
+        default=os.environ.get("ALICE_LOG_LEVEL", "INFO"),
+        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+        help="log verbosity (default INFO, or $ALICE_LOG_LEVEL)",
+    )
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=getattr(logging, args.log_level),
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    settings = load_settings(args.config, sim=args.sim)
+    from alice.service.daemon import run_daemon  # after the settings: errors come first
+
+    if settings.loop.uvloop:
+        try:
+            import uvloop
+        except ImportError:
+            logging.getLogger(__name__).warning("uvloop not installed; using asyncio's loop")
+        else:
+            with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
+                return runner.run(run_daemon(settings))
+    return asyncio.run(run_daemon(settings))

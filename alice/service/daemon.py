@@ -1,0 +1,504 @@
+"""The onboard daemon: every stage as one task of one ``asyncio.TaskGroup``.
+
+    capture ─Latest[Frame]─▶ locate ─Latest[Target]─▶ control ─setpoints─▶ servo (20 ms)
+                               │ frames ≤ 10 Hz                 │ episode end
+                               ▼                                ▼
+       telemetry (Zenoh) ◀─ state, episode, health     coverage worker ─ν̄─▶ control
+       control API (uvicorn, same loop) ─ intents ─▶ Robot
+
+Stages hand over through single-slot mailboxes stamped with the frame's capture time: the
+control stage never acts on a target older than ``loop.max_target_age_ms`` and the servo
+scheduler holds a channel whose setpoint is older than ``servo.stale_after_ms``. Locating
+runs in a worker thread (OpenCV releases the GIL), ν̄ in a worker process, table saves in a
+thread: nothing slow sits on the loop. systemd gets READY once the devices are up and
+WATCHDOG pings only from servo cycles that kept their deadline.
+
+SIGTERM or SIGINT: stop acting, stop the API, park the servos, save every controller's
+tables, close Zenoh and the devices, exit 0.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import socket
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TextIO
+
+from alice.clock import MonotonicClock
+from alice.devices import Devices, open_devices
+from alice.errors import AliceError, DeviceError
+from alice.latest import Latest
+from alice.messages import Frame, Target
+from alice.service.api import UvicornApiServer, build_server, create_app
+from alice.service.api_access import resolve_token
+from alice.service.controller_bank import ControllerBank, FinishedEpisode
+from alice.service.coverage import CoverageOutcome, CoverageUpdater, ProcessCoveragePool
+from alice.service.notify import SystemdNotifier, WatchdogPinger, watchdog_interval_s
+from alice.service.robot import LoopState, Robot, RobotParts, percentile
+from alice.service.settings import AliceSettings
+from alice.service.store import LoadStatus, NpzTableStore
+from alice.service.target_stage import TargetStage
+from alice.service.telemetry import TelemetrySink, telemetry_sink
+from alice.service.telemetry_frames import FrameAnnotations
+from alice.service.telemetry_schema import (
+    ComponentStatus,
+    EpisodeRecord,
+    HealthRecord,
+    LoopTiming,
+    StateRecord,
+)
+from alice.servo.limits import ServoLimits, us_to_steps
+from alice.servo.protocol import Channel, ParkMode
+from alice.servo.scheduler import CycleReport, ServoScheduler
+
+log = logging.getLogger(__name__)
+
+_WAIT_S = 0.5  # how long a stage waits for input before looking around again
+
+
+class _StopRequestedError(Exception):
+    """Raised inside the task group to end it (a signal arrived)."""
+
+
+@dataclass(slots=True)
+class _Timing:
+    """The newest per-step timings, for the state record."""
+
+    locate_ms: float | None = None
+    decide_ms: float | None = None
+    lateness_ms: float | None = None
+    frame_to_command_ms: float | None = None
+    command_capture_t_s: float | None = None  # capture time of the newest unsent setpoint
+
+
+def _step_range(limits: ServoLimits) -> tuple[float, float]:
+    ends = (us_to_steps(limits, limits.min_pulse_us), us_to_steps(limits, limits.max_pulse_us))
+    return min(ends), max(ends)
+
+
+class TaskGraph:
+    """The stages of one run, wired together; ``run`` is the task group."""
+
+    def __init__(
+        self,
+        settings: AliceSettings,
+        devices: Devices,
+        telemetry: TelemetrySink,
+        pool: ProcessCoveragePool,
+        notifier: SystemdNotifier,
+    ) -> None:
+        self.settings = settings
+        self.clock = MonotonicClock()
+        self.devices = devices
+        self.telemetry = telemetry
+        self.notifier = notifier
+        self.frames: Latest[Frame] = Latest(self.clock)
+        self.targets: Latest[Target] = Latest(self.clock)
+        self.loop_state = LoopState()
+        self.timing = _Timing()
+        self.bank = ControllerBank(settings.learning, settings.loop.seed, settings.loop.controller)
+        self.target = TargetStage(settings.vision)
+        self.store = NpzTableStore(settings.store.directory)
+        self.scheduler = ServoScheduler(
+            devices.link,
+            settings.servo.limits,
+            self.clock,
+            period_s=settings.servo.period_ms / 1e3,
+            stale_after_s=settings.servo.stale_after_ms / 1e3,
+            on_cycle=self._on_cycle,
+        )
+        self.pinger = WatchdogPinger(notifier, watchdog_interval_s(os.environ))
+        self.updater = CoverageUpdater(pool, self._on_coverage, settings.coverage, self.clock)
+        self.robot = Robot(
+            RobotParts(
+                self.bank,
+                self.target,
+                self.scheduler,
+                devices.camera,
+                devices.link,
+                telemetry,
+                pool,
+                self.updater,
+                self.frames,
+                self.loop_state,
+                self.clock,
+                self.clock.now_s(),
+            )
+        )
+        self._waiting: dict[tuple[str, int], FinishedEpisode] = {}
+        self._save_names: set[str] = set()
+        self._save_wanted = asyncio.Event()
+        self._stop = asyncio.Event()
+        self._pan_range = _step_range(settings.servo.limits.pan)
+        self._tilt_range = _step_range(settings.servo.limits.tilt)
+        self.server: UvicornApiServer | None = None
+        self._socket: socket.socket | None = None
+        self.api_token_note = ""
+
+    # ------------------------------------------------------------------ start-up
+    async def prepare(self) -> None:
+        """Load saved tables, take the first frame, lock on, bind the API socket."""
+        if self.settings.store.load_at_start:
+            await self._load_tables()
+        first = await self.devices.camera.wait_frame(timeout_ms=5000)
+        h_px, w_px = first.image.shape[:2]
+        self.loop_state.frame_size_px = (w_px, h_px)
+        self.bank.set_image_size(*self.target.processed_size(w_px, h_px))
+        self.frames.put(first, first.t_s)
+        if not self.target.has_template:
+            self.target.lock_on_frame(first, None)
+        if self.settings.api.enabled:
+            token = resolve_token(self.settings.api)
+            app = create_app(self.robot, self.settings.api, token)
+            self.server = build_server(app, self.settings.api)
+            self._socket = self.server.bind()  # a port in use fails here, before READY
+            if token.generated:
+                self.api_token_note = f"token for this run: {token.value}"
+
+    async def _load_tables(self) -> None:
+        for name in (
+            "classical",
+            "actor_critic",
+            "q_learning",
+            "sarsa",
+            "rf_actor_critic",
+            "rf_q_learning",
+            "rf_sarsa",
+        ):
+            expected = self.bank.expected_tables(name)
+            result = await asyncio.to_thread(self.store.load, name, expected)
+            if result.status is LoadStatus.LOADED and result.tables is not None:
+                self.bank.restore(result.tables)
+                log.info("loaded %s tables from %s", name, result.path)
+            elif result.status is not LoadStatus.MISSING:
+                log.error("%s tables not loaded: %s (starting fresh)", name, result.reason)
+
+    # ------------------------------------------------------------------ the task group
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    async def run(self) -> None:
+        """All stages until a stop is requested; then park, save and return."""
+        sock = self._socket
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._capture(), name="capture")
+                tg.create_task(self._locate(), name="locate")
+                tg.create_task(self._control(), name="control")
+                tg.create_task(self.scheduler.run(), name="servo")
+                tg.create_task(self._health(), name="health")
+                tg.create_task(self._saver(), name="saver")
+                server_task = None
+                if self.server is not None and sock is not None:
+                    server_task = tg.create_task(self.server.serve([sock]), name="api")
+                tg.create_task(self._stopper(server_task), name="stopper")
+        except* _StopRequestedError:
+            pass
+        finally:
+            await self._shutdown()
+
+    async def _stopper(self, server_task: asyncio.Task[None] | None) -> None:
+        await self._stop.wait()
+        self.notifier.stopping("parking the servos and saving the tables")
+        self.loop_state.paused = True
+        if self.server is not None and server_task is not None:
+            self.server.should_exit = True
+            await asyncio.wait([server_task], timeout=self.settings.api.graceful_shutdown_s + 1)
+        raise _StopRequestedError
+
+    async def _shutdown(self) -> None:
+        link = self.devices.link
+        try:
+            await asyncio.wait_for(link.park(ParkMode.PARK), self.settings.loop.park_timeout_s)
+        except (TimeoutError, DeviceError) as exc:
+            log.warning("servos not parked at shutdown: %s", exc or "no answer")
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self.updater.drain(), 1.0)
+        await self.updater.aclose()
+        for name in self.bank.known():
+            await self._save(name)
+
+    # ------------------------------------------------------------------ stages
+    async def _capture(self) -> None:
+        camera, newest = self.devices.camera, self.frames.peek()
+        after = 0 if newest is None else newest.value.seq
+        while True:
+            try:
+                frame = await camera.wait_frame(after_seq=after, timeout_ms=1000)
+            except DeviceError as exc:
+                log.warning("camera: %s", exc)
+                continue
+            after = frame.seq
+            self.frames.put(frame, frame.t_s)
+
+    async def _locate(self) -> None:
+        seq = 0
+        while True:
+            item = await self.frames.wait_newer(seq, timeout_s=_WAIT_S)
+            if item is None:
+                continue
+            seq, frame = item.seq, item.value
+            t0 = time.perf_counter()
+            try:
+                target = await asyncio.to_thread(self.target.locate, frame)
+            except AliceError as exc:
+                log.warning("locator: %s", exc)
+                continue
+            self.timing.locate_ms = (time.perf_counter() - t0) * 1e3
+            self._offer_frame(frame, target)
+            if target is not None:
+                self.loop_state.frames_located += 1
+                self.targets.put(target, frame.t_s)
+
+    def _offer_frame(self, frame: Frame, target: Target | None) -> None:
+        h_px, w_px = frame.image.shape[:2]
+        label = self.bank.active
+        if target is None:
+            annotations = FrameAnnotations(frame.seq, frame.t_s, label=f"{label} (no template)")
+        else:
+            box = (self.settings.vision.template_w_px, self.settings.vision.template_h_px)
+            annotations = FrameAnnotations.from_target(target, (w_px, h_px), box, label)
+        self.telemetry.offer_frame(frame.image, annotations)
+
+    async def _control(self) -> None:
+        seq = 0
+        while True:
+            item = await self.targets.wait_newer(seq, timeout_s=_WAIT_S)
+            if item is None:
+                continue
+            seq = item.seq
+            self._act(item.value)
+            while (finished := self.bank.take_finished()) is not None:
+                self._episode_finished(finished)
+
+    def _act(self, target: Target) -> None:
+        """One control step on a fresh target: learn, choose, command the servos."""
+        state = self.loop_state
+        state.target_lost, state.target_t_s = target.lost, target.t_s
+        frame_age_s = self.clock.now_s() - target.t_s
+        if frame_age_s > self.settings.loop.max_target_age_ms / 1e3:
+            return  # old news: the scheduler holds once the last setpoint goes stale
+        if state.paused or target.lost:
+            self._publish_state(target, frame_age_s)
+            return
+        t0 = time.perf_counter()
+        decision = self.bank.step(target.offset_px)
+        self.timing.decide_ms = (time.perf_counter() - t0) * 1e3
+        state.state, state.action, state.reward = decision.state, decision.steps, decision.reward
+        state.offset_px = target.offset_px
+        self._command(decision.move, target)
+        self._publish_state(target, frame_age_s)
+
+    def _command(self, move: tuple[int, int], target: Target) -> None:
+        """Add the move to the setpoints (servo steps) and post them, stamped at capture."""
+        frame_w_px = self.loop_state.frame_size_px[0] if self.loop_state.frame_size_px else 0
+        factor = frame_w_px / target.width_px if frame_w_px else self.target.decimation
+        scale = factor / self.settings.loop.full_px_per_servo_step
+        if self.loop_state.setpoint_steps is None:
+            pan0, tilt0 = self.robot.servo_steps()
+            self.loop_state.setpoint_steps = (float(pan0 or 0), float(tilt0 or 0))
+        pan, tilt = self.loop_state.setpoint_steps
+        pan = min(max(pan + move[0] * scale, self._pan_range[0]), self._pan_range[1])
+        tilt = min(max(tilt + move[1] * scale, self._tilt_range[0]), self._tilt_range[1])
+        self.loop_state.setpoint_steps = (pan, tilt)
+        self.scheduler.set_target_steps(Channel.PAN, pan, target.t_s)
+        self.scheduler.set_target_steps(Channel.TILT, tilt, target.t_s)
+        self.timing.command_capture_t_s = target.t_s
+
+    def _on_cycle(self, report: CycleReport) -> None:
+        now_s = report.deadline_s + report.lateness_s
+        self.pinger.tick(now_s, report.kept_deadline)
+        self.timing.lateness_ms = report.lateness_s * 1e3
+        captured = self.timing.command_capture_t_s
+        if report.sent and captured is not None:
+            latency_ms = (now_s - captured) * 1e3
+            self.timing.frame_to_command_ms = latency_ms
+            self.loop_state.frame_to_command_ms.append(latency_ms)
+            self.timing.command_capture_t_s = None
+
+    def _publish_state(self, target: Target, frame_age_s: float) -> None:
+        learner, state, timing = self.bank.learner, self.loop_state, self.timing
+        pan, tilt = self.robot.servo_steps()
+        ex, ey = target.offset_px
+        self.telemetry.publish_state(
+            StateRecord(
+                t_s=self.clock.now_s(),
+                controller=self.bank.active,
+                episode=learner.episode_index,
+                episode_steps=self.bank.episode_steps(),
+                state=state.state,
+                action=state.action,
+                reward=state.reward,
+                offset_x_px=ex,
+                offset_y_px=ey,
+                target_lost=target.lost,
+                pan_steps=pan,
+                tilt_steps=tilt,
+                alpha_eff=learner.alpha_eff,
+                nu_bar=learner.nu_bar,
+                timing=LoopTiming(
+                    cycle_lateness_ms=timing.lateness_ms,
+                    locate_ms=timing.locate_ms,
+                    decide_ms=timing.decide_ms,
+                    frame_age_ms=frame_age_s * 1e3,
+                    frame_to_command_ms=timing.frame_to_command_ms,
+                ),
+            )
+        )
+
+    # ------------------------------------------------------------------ episodes
+    def _episode_finished(self, finished: FinishedEpisode) -> None:
+        self.loop_state.episodes_finished += 1
+        if finished.request is None:
+            self._publish_episode(finished, finished.nu_bar, "")
+            self._want_save(finished.controller)
+            return
+        self._waiting[(finished.controller, finished.episode)] = finished
+        self.updater.submit(finished.controller, finished.episode, finished.request)
+
+    def _on_coverage(self, outcome: CoverageOutcome) -> None:
+        finished = self._waiting.pop((outcome.key, outcome.episode), None)
+        if outcome.result is not None:
+            self.bank.apply_coverage(outcome.key, outcome.result)
+        if finished is None:
+            return
+        if outcome.result is not None:
+            self._publish_episode(finished, outcome.result.nu_bar, "")
+        else:
+            self._publish_episode(finished, finished.nu_bar, f"; ν̄ kept: {outcome.reason}")
+        self._want_save(finished.controller)
+
+    def _publish_episode(self, finished: FinishedEpisode, nu_bar: float, note: str) -> None:
+        self.telemetry.publish_episode(
+            EpisodeRecord(
+                t_s=self.clock.now_s(),
+                controller=finished.controller,
+                episode=finished.episode,
+                length_steps=finished.length_steps,
+                mean_reward=finished.mean_reward,
+                nu_bar=nu_bar,
+                alpha_eff=finished.alpha_eff,
+                rms_error_px=finished.rms_error_px,
+                reason=finished.reason + note,
+            )
+        )
+
+    # ------------------------------------------------------------------ persistence
+    def _want_save(self, name: str) -> None:
+        self._save_names.add(name)
+        self._save_wanted.set()
+
+    async def _saver(self) -> None:
+        while True:
+            await self._save_wanted.wait()
+            self._save_wanted.clear()
+            names, self._save_names = self._save_names, set()
+            for name in sorted(names):
+                await self._save(name)
+
+    async def _save(self, name: str) -> None:
+        result = await asyncio.to_thread(self.store.save, self.bank.snapshot(name))
+        if not result.ok:
+            log.error("%s", result.error)
+
+    # ------------------------------------------------------------------ health
+    async def _health(self) -> None:
+        period_s = self.settings.loop.health_period_s
+        while True:
+            health = self.robot.health()
+            components = {
+                name: ComponentStatus(ok=c.ok, detail=c.detail, age_s=c.age_s)
+                for name, c in health.components.items()
+            }
+            components["servo"] = ComponentStatus(
+                ok=components["servo"].ok,
+                detail=components["servo"].detail,
+                counters={k: float(v) for k, v in self.scheduler.stats.snapshot().items()},
+            )
+            f2c = percentile(self.loop_state.frame_to_command_ms, 99)
+            components["control"] = ComponentStatus(
+                ok=not self.loop_state.paused,
+                detail="parked" if self.loop_state.paused else self.bank.active,
+                counters={
+                    "steps": float(self.bank.steps_total),
+                    **({"frame_to_command_p99_ms": f2c} if f2c is not None else {}),
+                },
+            )
+            self.telemetry.publish_health(
+                HealthRecord(
+                    t_s=self.clock.now_s(),
+                    ok=health.ok,
+                    uptime_s=self.robot.status().uptime_s,
+                    components=components,
+                )
+            )
+            self.notifier.status(
+                f"{self.bank.active}: {self.bank.steps_total} steps, "
+                f"{self.loop_state.episodes_finished} episodes"
+            )
+            await asyncio.sleep(period_s)
+
+
+def describe(graph: TaskGraph, settings: AliceSettings) -> str:
+    """What an operator reads when the daemon is up: where to watch it and steer it."""
+    lines = [f"alice: running ({graph.devices.description})"]
+    if graph.server is not None:
+        port = graph.server.bound_port
+        lines.append(
+            f"  control API   http://{settings.api.host}:{port}  (docs: /docs, live view: /view)"
+        )
+        if graph.api_token_note:
+            lines.append(f"  API {graph.api_token_note}")
+    tele = settings.telemetry
+    if tele.enabled:
+        lines.append(f"  telemetry     Zenoh keys alice/{tele.robot_id}/**")
+        lines.append(f"  watch it      alice monitor --robot {tele.robot_id}")
+    lines.append("  stop it       Ctrl-C (or SIGTERM): parks the servos and saves the tables")
+    return "\n".join(lines)
+
+
+async def run_daemon(
+    settings: AliceSettings, out: TextIO = sys.stdout, on_ready: Callable[[], None] | None = None
+) -> int:
+    """The whole service: devices up, READY, stages until SIGTERM/SIGINT, clean shutdown."""
+    loop = asyncio.get_running_loop()
+    notifier = SystemdNotifier.from_environ()
+    pool = ProcessCoveragePool(settings.coverage.start_method)
+    await pool.start()  # before Zenoh and OpenCV start threads: the fork server forks clean
+    graph: TaskGraph | None = None
+
+    def stop(signame: str) -> None:
+        log.info("%s received: shutting down", signame)
+        if graph is not None:
+            graph.request_stop()
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop, sig.name)
+    try:
+        async with (
+            open_devices(settings) as devices,
+            telemetry_sink(settings.telemetry) as telemetry,
+        ):
+            graph = TaskGraph(settings, devices, telemetry, pool, notifier)
+            await graph.prepare()
+            run = asyncio.create_task(graph.run(), name="task-graph")
+            await asyncio.sleep(0)
+            notifier.ready(f"tracking with {graph.bank.active}")
+            print(describe(graph, settings), file=out, flush=True)
+            if on_ready is not None:
+                on_ready()
+            await run
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.remove_signal_handler(sig)
+        await pool.aclose()
+        notifier.close()
+    print("alice: stopped (servos parked, tables saved)", file=out, flush=True)
+    return 0

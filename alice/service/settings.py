@@ -1,0 +1,166 @@
+"""The daemon's settings: one pydantic model composing every stage's own settings.
+
+Sources, later ones winning: the defaults below, a TOML file (``alice run --config FILE``),
+then ``ALICE_<SECTION>__<KEY>=value`` environment variables (``ALICE_API__PORT=8081``,
+``ALICE_TELEMETRY__ZENOH__MODE=client``). Variables without a ``__`` section separator
+(``ALICE_API_TOKEN``) are not settings and are left to the stage that reads them.
+
+With nothing configured the daemon runs on the embedded simulation: ``[devices] camera =
+"sim"`` and ``pic = "sim"`` (a ``SimCamera`` and a ``VirtualPic`` behind a pseudo-terminal).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from alice.config import deep_merge, env_overrides, read_toml, validate
+from alice.learning.params import LearningParams
+from alice.service.api_models import ApiSettings
+from alice.service.control import ControllerName
+from alice.service.coverage import CoverageSettings
+from alice.service.telemetry_settings import TelemetrySettings
+from alice.servo.settings import ServoSettings
+from alice.sim.sim_camera import SimCameraSettings
+from alice.sim.trajectories import TrajectoryKind
+from alice.vision.opencv_camera import OpenCvCameraSettings
+
+_FROZEN = ConfigDict(extra="forbid", frozen=True)
+
+
+class DevicesSettings(BaseModel):
+    """Which hardware is real. ``sim`` (the default) for both runs without any."""
+
+    model_config = _FROZEN
+
+    camera: Literal["sim", "opencv"] = Field(default="sim", description="simulated or real camera")
+    camera_source: str = Field(
+        default="/dev/alice-camera", description="OpenCV source: index, /dev path, file or URL"
+    )
+    opencv: OpenCvCameraSettings = OpenCvCameraSettings()
+    pic: Literal["sim", "serial"] = Field(
+        default="sim", description="VirtualPic on a pty, or the PIC at [servo] device"
+    )
+
+
+class SimSettings(BaseModel):
+    """The embedded simulation: how the scene is rendered and how the insulator moves.
+
+    Target motion follows SPEC §6: positions in processed pixels (x right, y up), one move
+    every 50 ms of ``speed_px``; ``still`` keeps the target at the centre.
+    """
+
+    model_config = _FROZEN
+
+    camera: SimCameraSettings = SimCameraSettings()
+    trajectory: TrajectoryKind | Literal["still"] = "circle"
+    speed_px: tuple[float, float] = (6.0, 6.0)
+    radius_px: float = Field(default=50.0, gt=0.0, le=1000.0)
+    seed: int = 0
+    servo_speed_us_per_s: float = Field(default=6000.0, gt=0.0, description="physical servo")
+    path_minutes: float = Field(default=20.0, gt=0.0, le=600.0, description="then it repeats")
+
+
+class VisionSettings(BaseModel):
+    """How frames become a target: decimation, locator, template and lost thresholds."""
+
+    model_config = _FROZEN
+
+    decimation: Literal[1, 2, 4, 8] = 4
+    locator: Literal["ssd", "grey"] = "ssd"
+    template_file: Path | None = Field(
+        default=None, description="template image; none = lock on to the first frame's centre"
+    )
+    template_w_px: int = Field(default=40, ge=8, le=640, description="lock-on region width")
+    template_h_px: int = Field(default=48, ge=8, le=480, description="lock-on region height")
+    search_radius_px: int | None = Field(default=12, ge=1, description="processed px; none = all")
+    lose_below: float = Field(default=0.5, ge=0.0, le=1.0)
+    regain_above: float = Field(default=0.7, ge=0.0, le=1.0)
+
+
+class LoopSettings(BaseModel):
+    """The control loop around the learner."""
+
+    model_config = _FROZEN
+
+    controller: ControllerName = Field(default="rf_actor_critic", description="at start")
+    seed: int = Field(default=0, description="each controller's random stream")
+    max_target_age_ms: float = Field(
+        default=100.0, gt=0.0, description="an older target is not acted on (the servos hold)"
+    )
+    full_px_per_servo_step: float = Field(
+        default=4.0, gt=0.0, description="camera pixels one servo step moves the view by"
+    )
+    health_period_s: float = Field(default=1.0, gt=0.0, le=60.0)
+    park_timeout_s: float = Field(default=1.0, ge=0.0, le=10.0, description="at shutdown")
+    uvloop: bool = Field(default=True, description="run on uvloop (lower timer jitter)")
+
+
+def _default_state_dir() -> Path:
+    base = os.environ.get("STATE_DIRECTORY") or os.environ.get("XDG_STATE_HOME")
+    return Path(base) / "alice" if base else Path.home() / ".local" / "state" / "alice"
+
+
+class StoreSettings(BaseModel):
+    """Where each controller's learned tables are saved (``<directory>/<algorithm>.npz``)."""
+
+    model_config = _FROZEN
+
+    directory: Path = Field(default_factory=_default_state_dir)
+    load_at_start: bool = True
+
+
+class AliceSettings(BaseModel):
+    """Everything ``alice run`` can be told, one table per stage."""
+
+    model_config = _FROZEN
+
+    devices: DevicesSettings = DevicesSettings()
+    sim: SimSettings = SimSettings()
+    vision: VisionSettings = VisionSettings()
+    loop: LoopSettings = LoopSettings()
+    learning: LearningParams = LearningParams()
+    servo: ServoSettings = ServoSettings()
+    telemetry: TelemetrySettings = TelemetrySettings()
+    api: ApiSettings = Field(default_factory=lambda: ApiSettings.model_validate({}))
+    coverage: CoverageSettings = CoverageSettings()
+    store: StoreSettings = StoreSettings()
+
+    @model_validator(mode="after")
+    def _sizes_fit(self) -> AliceSettings:
+        if self.devices.camera == "sim":
+            cam, k = self.sim.camera, self.vision.decimation
+            if cam.width_px % k or cam.height_px % k:
+                raise ValueError(
+                    f"vision.decimation {k} must divide the simulated camera's"
+                    f" {cam.width_px}×{cam.height_px} frame; choose 1, 2, 4 or 8 that does"
+                )
+        return self
+
+    def simulated(self) -> AliceSettings:
+        """These settings with every device simulated (``alice run --sim``)."""
+        devices = self.devices.model_copy(update={"camera": "sim", "pic": "sim"})
+        return self.model_copy(update={"devices": devices})
+
+
+def settings_data(environ: Mapping[str, str]) -> dict[str, Any]:
+    """The ``ALICE_<SECTION>__<KEY>`` variables as nested tables (other ALICE_ names dropped)."""
+    return {k: v for k, v in env_overrides(environ).items() if isinstance(v, dict)}
+
+
+def load_settings(
+    config_file: str | Path | None = None,
+    environ: Mapping[str, str] | None = None,
+    *,
+    sim: bool = False,
+) -> AliceSettings:
+    """Defaults ← TOML file ← environment; ``ConfigError`` names every bad field."""
+    data: dict[str, Any] = read_toml(config_file) if config_file is not None else {}
+    data = deep_merge(data, settings_data(os.environ if environ is None else environ))
+    source = str(config_file) if config_file is not None else "settings"
+    settings = validate(AliceSettings, data, source)
+    return settings.simulated() if sim else settings

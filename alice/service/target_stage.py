@@ -1,0 +1,99 @@
+"""What the robot tracks and how it finds it: the template, the locator, the decimation.
+
+The locator is rebuilt whenever the template, the decimation or the locator method
+changes; the change takes effect on the next frame. Without a template no target is
+reported (the controller waits and the servos hold). ``locate`` is pure CPU work on one
+frame and is run off the event loop by the daemon.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import numpy.typing as npt
+
+from alice.errors import AliceError
+from alice.messages import Frame, Target
+from alice.service.control import ControlRejectedError, LocatorMethod
+from alice.service.control import Region as ApiRegion
+from alice.service.settings import VisionSettings
+from alice.vision.grey_level_locator import GreyLevelLocator
+from alice.vision.locator import Locator, LostHysteresis
+from alice.vision.template import Region, Template, centre_region, load_template, lock_on
+from alice.vision.template_locator import TemplateLocator
+
+
+class TargetStage:
+    """Template + locator; see the module docstring."""
+
+    def __init__(self, settings: VisionSettings) -> None:
+        self.settings = settings
+        self.decimation: int = settings.decimation
+        self.method: LocatorMethod = settings.locator
+        self._template: Template | None = None
+        self._locator: Locator | None = None
+        self._lock = threading.Lock()  # locate() runs in a worker thread
+        if settings.template_file is not None:
+            self.set_template_image(load_template(settings.template_file).image)
+
+    @property
+    def has_template(self) -> bool:
+        return self._template is not None
+
+    def _rebuild(self) -> None:
+        if self._template is None:
+            self._locator = None
+            return
+        s = self.settings
+        hysteresis = LostHysteresis(s.lose_below, s.regain_above)
+        locator: Locator
+        if self.method == "grey":
+            locator = GreyLevelLocator(self._template, self.decimation, hysteresis=hysteresis)
+        else:
+            locator = TemplateLocator(
+                self._template,
+                self.decimation,
+                hysteresis=hysteresis,
+                search_radius_px=s.search_radius_px,
+            )
+        with self._lock:
+            self._locator = locator
+
+    def set_template_image(self, image: npt.NDArray[np.uint8]) -> None:
+        """Track ``image`` (BGR or grey, camera resolution) from the next frame on."""
+        self._template = lock_on(image, Region(0, 0, image.shape[1], image.shape[0]))
+        self._rebuild()
+
+    def lock_on_frame(self, frame: Frame | None, region: ApiRegion | None) -> ApiRegion:
+        """Cut the template from ``frame`` at ``region`` (default: the centred lock-on box)."""
+        if frame is None:
+            raise ControlRejectedError("no camera frame yet to lock on to; try again shortly")
+        h_px, w_px = frame.image.shape[:2]
+        r = (
+            Region(region.x_px, region.y_px, region.w_px, region.h_px)
+            if region is not None
+            else centre_region(w_px, h_px, self.settings.template_w_px, self.settings.template_h_px)
+        )
+        try:
+            self._template = lock_on(frame.image, r)
+        except AliceError as exc:
+            raise ControlRejectedError(str(exc)) from None
+        self._rebuild()
+        return ApiRegion(x_px=r.x_px, y_px=r.y_px, w_px=r.w_px, h_px=r.h_px)
+
+    def configure(self, decimation: int, method: LocatorMethod) -> None:
+        """Change decimation and/or locator method (rebuilds the locator)."""
+        if (decimation, method) == (self.decimation, self.method):
+            return
+        self.decimation, self.method = decimation, method
+        self._rebuild()
+
+    def locate(self, frame: Frame) -> Target | None:
+        """The target in ``frame``, or None without a template."""
+        with self._lock:
+            locator = self._locator
+        return None if locator is None else locator.locate(frame)
+
+    def processed_size(self, frame_w_px: int, frame_h_px: int) -> tuple[int, int]:
+        return frame_w_px // self.decimation, frame_h_px // self.decimation
