@@ -8,7 +8,7 @@ Framing (SOF, LEN, SEQ, CRC) lives in ``alice.servo.codec``.
 from __future__ import annotations
 
 import struct
-from dataclasses import astuple, dataclass
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import ClassVar
 
@@ -80,7 +80,8 @@ class Message:
 
     def pack(self) -> bytes:
         flat: list[int] = []
-        for value in astuple(self):  # type: ignore[call-overload]
+        for name in self.__dataclass_fields__:  # type: ignore[attr-defined]
+            value = getattr(self, name)
             flat.extend(value if isinstance(value, tuple) else (value,))
         return struct.pack(self.FORMAT, *flat)
 

@@ -76,6 +76,12 @@ _NACK_ADVICE: dict[int, str] = {
 }
 
 
+def _device_identity(path: str) -> tuple[int, int, int]:
+    """What the path points at now (follows symlinks): a replugged device differs."""
+    st = os.stat(path)
+    return (st.st_dev, st.st_ino, st.st_rdev)
+
+
 class _LinkLostError(Exception):
     """Internal: the port or the session is gone; reconnect."""
 
@@ -120,7 +126,7 @@ class SerialLink:
         self._decoder = FrameDecoder()
         self._transport: asyncio.Transport | None = None
         self._port: _Port | None = None
-        self._opened_target = ""
+        self._opened_identity: tuple[int, int, int] | None = None
         self._seq = 0
         self._pending: dict[int, tuple[MsgType, asyncio.Future[Message]]] = {}
         self._session = 0
@@ -284,9 +290,12 @@ class SerialLink:
     # --- connection and session -------------------------------------------------------
     async def _open(self) -> None:
         device = self.settings.device
-        if not os.path.exists(device):
-            raise _LinkLostError(f"{device!r} does not exist")
-        target = os.path.realpath(device)
+        try:
+            identity = _device_identity(device)
+        except FileNotFoundError:
+            raise _LinkLostError(f"{device!r} does not exist") from None
+        except OSError as exc:
+            raise _LinkLostError(f"cannot open {device!r}: {exc}") from None
         loop = asyncio.get_running_loop()
         port = _Port(self)
         try:
@@ -297,7 +306,7 @@ class SerialLink:
             raise _LinkLostError(f"cannot open {device!r}: {exc}") from None
         if transport.serial is not None:
             transport.serial.reset_input_buffer()
-        self._transport, self._port, self._opened_target = transport, port, target
+        self._transport, self._port, self._opened_identity = transport, port, identity
         self._decoder = FrameDecoder()
 
     def _close_port(self) -> None:
@@ -362,9 +371,12 @@ class SerialLink:
         port = self._port
         if port is None or port.lost.is_set():
             return self.stats.last_error or "the serial transport was lost"
-        device = self.settings.device
-        if not os.path.exists(device) or os.path.realpath(device) != self._opened_target:
-            return f"{device!r} vanished or now points elsewhere"
+        try:
+            identity = _device_identity(self.settings.device)
+        except OSError:
+            identity = None
+        if identity != self._opened_identity:
+            return f"{self.settings.device!r} vanished or now points to another device"
         since = self._unanswered_since_s
         if since is not None and self._clock.now_s() - since > self.settings.reply_timeout_ms / 1e3:
             self.stats.reply_timeouts += 1
@@ -372,7 +384,7 @@ class SerialLink:
         return None
 
     async def _supervise(self) -> None:
-        poll_s = min(0.01, self.settings.period_ms / 2e3)
+        poll_s = self.settings.period_ms / 1e3
         while True:
             reason = self._check_alive()
             if reason is not None:

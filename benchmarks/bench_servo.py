@@ -1,0 +1,163 @@
+"""Benchmark the 20 ms servo cycle against the virtual PIC on a real pty.
+
+    .venv/bin/python benchmarks/bench_servo.py --duration-s 60
+
+For each event loop (the default asyncio loop, uvloop) and each load (idle, one CPU-heavy
+neighbour process) it runs ServoScheduler + SerialLink in this process for
+``--duration-s`` against ``alice virtual-pic`` running as its own process, and reports
+lateness median/p99/max, missed windows, bytes and frames per cycle each way, and this
+process's CPU time per cycle. Prints a Markdown table (for docs/BENCHMARKS.md) and JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Coroutine
+from pathlib import Path
+from typing import Any
+
+from alice.clock import MonotonicClock
+from alice.servo.protocol import Channel
+from alice.servo.scheduler import CycleReport, ServoScheduler
+from alice.servo.serial_link import SerialLink
+from alice.servo.settings import ServoSettings
+
+BUSY_LOOP = "while True: pass"
+
+
+def _percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[max(1, math.ceil(q / 100 * len(ordered))) - 1]
+
+
+async def _measure(device: str, duration_s: float) -> dict[str, Any]:
+    lateness_s: list[float] = []
+    missed = 0
+
+    def observe(report: CycleReport) -> None:
+        nonlocal missed
+        lateness_s.append(report.lateness_s)
+        missed += report.missed_windows
+
+    async with SerialLink(ServoSettings(device=device)) as link:
+        sched = ServoScheduler(link, link.settings.limits, MonotonicClock(), on_cycle=observe)
+        task = asyncio.create_task(sched.run())
+        await asyncio.sleep(0.5)  # warm-up, not measured
+        lateness_s.clear()
+        missed = 0
+        tx0, rx0 = link.stats.tx_bytes, link.stats.rx_bytes
+        txf0, rxf0 = link.stats.tx_frames, link.stats.rx_frames
+        cpu0 = time.process_time()
+        end = time.monotonic() + duration_s
+        k = 0
+        while time.monotonic() < end:  # a controller posting setpoints at 50 Hz
+            sched.set_target_steps(Channel.PAN, 40 * math.sin(k / 25))
+            sched.set_target_steps(Channel.TILT, 30 * math.cos(k / 25))
+            k += 1
+            await asyncio.sleep(0.02)
+        cpu_s = time.process_time() - cpu0
+        task.cancel()
+        cycles = len(lateness_s)
+        stats = link.stats
+        result = {
+            "cycles": cycles,
+            "lateness_p50_ms": statistics.median(lateness_s) * 1e3,
+            "lateness_p99_ms": _percentile(lateness_s, 99) * 1e3,
+            "lateness_max_ms": max(lateness_s) * 1e3,
+            "missed_windows": missed,
+            "tx_bytes_per_cycle": (stats.tx_bytes - tx0) / cycles,
+            "rx_bytes_per_cycle": (stats.rx_bytes - rx0) / cycles,
+            "tx_frames_per_cycle": (stats.tx_frames - txf0) / cycles,
+            "rx_frames_per_cycle": (stats.rx_frames - rxf0) / cycles,
+            "cpu_us_per_cycle": cpu_s / cycles * 1e6,
+            "reconnects": stats.sessions - 1,
+        }
+    return result
+
+
+def _run_loop(kind: str, main: Callable[[], Coroutine[Any, Any, dict[str, Any]]]) -> Any:
+    if kind == "uvloop":
+        import uvloop
+
+        return uvloop.run(main())
+    return asyncio.run(main())
+
+
+def _start_pic(tmp: str) -> tuple[subprocess.Popen[str], str]:
+    path = str(Path(tmp) / "pic")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "alice", "virtual-pic", "--link", path],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    assert proc.stdout is not None
+    if proc.stdout.readline().strip() != path:
+        proc.kill()
+        raise SystemExit("alice virtual-pic did not print its path")
+    return proc, path
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration-s", type=float, default=60.0)
+    parser.add_argument("--loops", default="asyncio,uvloop")
+    parser.add_argument("--loads", default="idle,busy")
+    parser.add_argument("--json", type=Path, default=None, help="also write results here")
+    args = parser.parse_args()
+    results = []
+    with tempfile.TemporaryDirectory(prefix="bench-servo-") as tmp:
+        pic, path = _start_pic(tmp)
+        try:
+            for load in args.loads.split(","):
+                neighbour = None
+                if load == "busy":
+                    neighbour = subprocess.Popen([sys.executable, "-c", BUSY_LOOP])
+                try:
+                    for loop in args.loops.split(","):
+                        row = _run_loop(loop, lambda: _measure(path, args.duration_s))
+                        row.update(loop=loop, load=load)
+                        results.append(row)
+                        print(json.dumps(row), flush=True)
+                finally:
+                    if neighbour is not None:
+                        neighbour.kill()
+                        neighbour.wait()
+        finally:
+            pic.terminate()
+            pic.wait(timeout=10)
+    print(
+        f"\n{args.duration_s:g} s per row; {platform.node()} {platform.machine()}, "
+        f"{os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"load average at end {os.getloadavg()[0]:.2f}\n"
+    )
+    print(
+        "| load | loop | cycles | lateness p50 / p99 / max (ms) | missed | bytes/cycle tx / rx "
+        "| frames/cycle tx / rx | host CPU µs/cycle |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for r in results:
+        print(
+            f"| {r['load']} | {r['loop']} | {r['cycles']} | {r['lateness_p50_ms']:.2f} / "
+            f"{r['lateness_p99_ms']:.2f} / {r['lateness_max_ms']:.2f} | {r['missed_windows']} | "
+            f"{r['tx_bytes_per_cycle']:.1f} / {r['rx_bytes_per_cycle']:.1f} | "
+            f"{r['tx_frames_per_cycle']:.2f} / {r['rx_frames_per_cycle']:.2f} | "
+            f"{r['cpu_us_per_cycle']:.0f} |"
+        )
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
