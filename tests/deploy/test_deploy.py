@@ -1,0 +1,268 @@
+"""deploy/: the systemd unit, the udev rules, the example config and the install script."""
+
+from __future__ import annotations
+
+import os
+import re
+import stat
+import subprocess
+import tomllib
+from pathlib import Path
+
+from alice.service.api_access import CREDENTIAL_NAME
+from alice.service.settings import AliceSettings, load_settings
+
+ROOT = Path(__file__).resolve().parents[2]
+DEPLOY = ROOT / "deploy"
+UNIT = DEPLOY / "alice.service"
+RULES = DEPLOY / "99-alice.rules"
+CONFIG = DEPLOY / "alice.toml"
+INSTALL = DEPLOY / "install.sh"
+
+
+def unit_entries(text: str) -> list[tuple[str, str, str]]:
+    """(section, key, value) for every assignment; keys may repeat (DeviceAllow=)."""
+    entries: list[tuple[str, str, str]] = []
+    section = ""
+    for raw in text.splitlines():
+        line = raw.strip()
+        if not line or line.startswith(("#", ";")):
+            continue
+        if line.startswith("[") and line.endswith("]"):
+            section = line[1:-1]
+            continue
+        key, sep, value = line.partition("=")
+        assert sep, f"not an assignment: {raw!r}"
+        entries.append((section, key.strip(), value.strip()))
+    return entries
+
+
+def values(section: str, key: str) -> list[str]:
+    return [v for s, k, v in unit_entries(UNIT.read_text()) if (s, k) == (section, key)]
+
+
+def one(section: str, key: str) -> str:
+    found = values(section, key)
+    assert len(found) == 1, (section, key, found)
+    return found[0]
+
+
+def test_systemd_analyze_verify_accepts_the_unit(tmp_path: Path) -> None:
+    # verify checks that ExecStart's binary exists; point it at a stand-in executable.
+    stand_in = tmp_path / "alice"
+    stand_in.write_text("#!/bin/sh\nexit 0\n")
+    stand_in.chmod(0o755)
+    unit = tmp_path / "alice.service"
+    unit.write_text(UNIT.read_text().replace("/opt/alice/venv/bin/alice", str(stand_in)))
+    done = subprocess.run(
+        ["systemd-analyze", "verify", str(unit)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    complaints = [line for line in done.stderr.splitlines() if "alice.service" in line]
+    assert done.returncode == 0 and complaints == [], done.stderr
+
+
+def test_verify_would_catch_a_misspelt_key(tmp_path: Path) -> None:
+    # The check above is only worth something if verify reports unknown keys.
+    unit = tmp_path / "alice.service"
+    text = UNIT.read_text().replace("ProtectSystem=strict", "ProtectSystm=strict")
+    unit.write_text(text.replace("/opt/alice/venv/bin/alice", "/bin/true"))
+    done = subprocess.run(
+        ["systemd-analyze", "verify", str(unit)],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert "Unknown key" in done.stderr and "ProtectSystm" in done.stderr
+
+
+def test_unit_is_a_watched_notify_service_that_restarts_on_failure() -> None:
+    assert one("Service", "Type") == "notify"
+    assert one("Service", "NotifyAccess") == "main"
+    assert one("Service", "Restart") == "on-failure"
+    watchdog = one("Service", "WatchdogSec")
+    assert re.fullmatch(r"\d+s", watchdog) and 1 <= int(watchdog[:-1]) <= 30
+    assert one("Service", "ExecStart").split()[:2] == ["/opt/alice/venv/bin/alice", "run"]
+    assert "--config /etc/alice/alice.toml" in one("Service", "ExecStart")
+
+
+def test_unit_hardening() -> None:
+    assert one("Service", "ProtectSystem") == "strict"
+    assert one("Service", "NoNewPrivileges") == "yes"
+    assert one("Service", "PrivateTmp") == "yes"
+    assert one("Service", "CapabilityBoundingSet") == ""
+    assert one("Service", "User") == "alice"
+    assert set(one("Service", "SupplementaryGroups").split()) == {"dialout", "video"}
+    state = one("Service", "StateDirectory")
+    assert state == "alice"
+    assert one("Service", "ReadWritePaths") == f"/var/lib/{state}"
+    assert one("Service", "DevicePolicy") == "closed"
+    assert "char-ttyUSB rw" in values("Service", "DeviceAllow")
+
+
+def test_unit_waits_for_the_pic_device_named_by_the_udev_rule() -> None:
+    # systemd-escape is the independent authority on the device unit's name.
+    escaped = subprocess.run(
+        ["systemd-escape", "--path", "--suffix=device", "/dev/alice-pic"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    assert escaped == "dev-alice\\x2dpic.device"
+    assert one("Unit", "Requires") == escaped
+    assert escaped in one("Unit", "After").split()
+    pic_rule = next(
+        line for line in RULES.read_text().splitlines() if 'SYMLINK+="alice-pic"' in line
+    )
+    assert 'ENV{SYSTEMD_WANTS}+="alice.service"' in pic_rule and 'TAG+="systemd"' in pic_rule
+
+
+def test_unit_hands_over_the_token_credential_the_api_reads() -> None:
+    name, _, path = one("Service", "LoadCredential").partition(":")
+    assert name == CREDENTIAL_NAME and path == "/etc/alice/api-token"
+
+
+RULE_TOKEN = re.compile(r'^([A-Z_]+)(\{[A-Za-z0-9_]+\})?(==|!=|\+=|-=|:=|=)"([^"]*)"$')
+MATCH_KEYS = {"SUBSYSTEM", "KERNEL", "ATTR", "ATTRS", "ENV", "DRIVERS", "SUBSYSTEMS"}
+ASSIGN_KEYS = {"SYMLINK", "GROUP", "MODE", "TAG", "ENV", "OWNER"}
+
+
+def rules() -> list[list[tuple[str, str, str, str]]]:
+    parsed = []
+    for raw in RULES.read_text().splitlines():
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        tokens = []
+        for token in (t.strip() for t in line.split(",")):
+            match = RULE_TOKEN.match(token)
+            assert match, f"malformed udev token {token!r}"
+            key, attr, op, value = match.groups()
+            is_match = op in {"==", "!="}
+            assert key in (MATCH_KEYS if is_match else ASSIGN_KEYS), token
+            tokens.append((key, attr or "", op, value))
+        parsed.append(tokens)
+    return parsed
+
+
+def test_udev_rules_parse_and_name_both_devices() -> None:
+    by_symlink = {
+        value: tokens
+        for tokens in rules()
+        for key, _, op, value in tokens
+        if key == "SYMLINK" and op == "+="
+    }
+    assert set(by_symlink) == {"alice-pic", "alice-camera"}
+    pic = {(k, a): v for k, a, _, v in by_symlink["alice-pic"]}
+    camera = {(k, a): v for k, a, _, v in by_symlink["alice-camera"]}
+    assert pic[("SUBSYSTEM", "")] == "tty" and pic[("GROUP", "")] == "dialout"
+    assert camera[("SUBSYSTEM", "")] == "video4linux" and camera[("GROUP", "")] == "video"
+    for rule in (pic, camera):
+        for attr in ("{idVendor}", "{idProduct}", "{serial}"):
+            assert ("ATTRS", attr) in rule  # matched by vendor, product and serial
+
+
+def test_every_rule_placeholder_is_explained() -> None:
+    text = RULES.read_text()
+    header = "\n".join(line for line in text.splitlines() if line.startswith("#"))
+    placeholders = set(re.findall(r'"(REPLACE_ME_[A-Z_]+)"', text))
+    assert placeholders  # the shipped file has them, and install.sh warns about them
+    assert "REPLACE_ME_*" in header and "udevadm info --attribute-walk" in header
+
+
+def test_example_config_is_valid_for_the_daemon() -> None:
+    settings = load_settings(CONFIG, environ={})
+    assert settings.devices.camera == "opencv" and settings.devices.pic == "serial"
+    assert settings.servo.device == "/dev/alice-pic"  # the udev names
+    assert settings.devices.camera_source == "/dev/alice-camera"
+    assert str(settings.store.directory) == one("Service", "ReadWritePaths")
+    assert settings.api.host == "127.0.0.1"
+
+
+def test_example_config_has_every_section_and_documents_it() -> None:
+    data = tomllib.loads(CONFIG.read_text())
+    assert set(data) == set(AliceSettings.model_fields)
+    lines = CONFIG.read_text().splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith("["):
+            assert "#" in line or lines[i - 1].startswith("#"), f"undocumented table {line}"
+
+
+def stub_commands(tmp_path: Path) -> tuple[Path, Path]:
+    """Stand-ins for every command that changes the system; each logs that it ran."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir(exist_ok=True)
+    log = tmp_path / "ran.log"
+    for name in ("useradd", "usermod", "install", "systemctl", "udevadm", "chmod", "mv", "pip"):
+        stub = bin_dir / name
+        stub.write_text(f'#!/bin/sh\necho "{name} $*" >> "{log}"\nexit 1\n')
+        stub.chmod(stub.stat().st_mode | stat.S_IEXEC)
+    return bin_dir, log
+
+
+def run_install(tmp_path: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    bin_dir, _ = stub_commands(tmp_path)
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}"}
+    return subprocess.run(
+        ["bash", str(INSTALL), *args],
+        check=False,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
+
+
+def test_install_dry_run_prints_every_step_and_changes_nothing(tmp_path: Path) -> None:
+    prefix = tmp_path / "opt-alice"
+    done = run_install(tmp_path, "--dry-run", "--prefix", str(prefix))
+    assert done.returncode == 0, done.stderr
+    steps = [line[2:] for line in done.stdout.splitlines() if line.startswith("+ ")]
+    expected_in_order = [
+        "useradd --system" if not user_exists() else "usermod --append",
+        f"-m venv {prefix}/venv",
+        f"{prefix}/venv/bin/python -m pip install --quiet {ROOT}",
+        f"{ROOT}/docs/OPERATIONS.md {prefix}/OPERATIONS.md",
+        f"{ROOT}/deploy/alice.toml /etc/alice/alice.toml",
+        "/etc/alice/api-token",
+        f"s#/opt/alice/#{prefix}/#g {ROOT}/deploy/alice.service > "
+        "/etc/systemd/system/alice.service",
+        f"{ROOT}/deploy/99-alice.rules /etc/udev/rules.d/99-alice.rules",
+        "systemctl daemon-reload",
+        "udevadm control --reload",
+        "systemctl enable alice.service",
+        "systemctl restart alice.service",
+    ]
+    position = 0
+    for fragment in expected_in_order:
+        while position < len(steps) and fragment not in steps[position]:
+            position += 1
+        assert position < len(steps), f"step {fragment!r} missing or out of order:\n{done.stdout}"
+    assert "REPLACE_ME_ placeholders" in done.stdout
+    assert not prefix.exists()
+    assert not (tmp_path / "ran.log").exists(), (tmp_path / "ran.log").read_text()
+
+
+def user_exists() -> bool:
+    return subprocess.run(["id", "-u", "alice"], check=False, capture_output=True).returncode == 0
+
+
+def test_install_no_start_and_bad_options(tmp_path: Path) -> None:
+    quiet = run_install(tmp_path, "--dry-run", "--no-start")
+    assert quiet.returncode == 0 and "systemctl restart" not in quiet.stdout
+    assert "systemctl enable alice.service" in quiet.stdout
+    bad = run_install(tmp_path, "--frobnicate")
+    assert bad.returncode == 2 and "unknown option '--frobnicate'" in bad.stderr
+    assert run_install(tmp_path, "--help").stdout.startswith("Install alice on the robot")
+
+
+def test_install_script_is_valid_bash_and_executable() -> None:
+    assert (
+        subprocess.run(["bash", "-n", str(INSTALL)], check=False, capture_output=True).returncode
+        == 0
+    )
+    assert os.access(INSTALL, os.X_OK)
