@@ -1,10 +1,11 @@
 """The paper's average grey-level locator: compare block means with the template's.
 
-Cheaper and coarser than SSD: the template is summarised by the mean grey level of each
+Cheaper and coarser than SSD. The template is summarised by the mean grey level of each
 cell of a ``cells``×``cells`` grid (default 3×3; ``cells=1`` is a single mean, which cannot
-tell a centred dark object from a patch of the same average grey), candidate placements are
-visited every ``stride_px`` processed pixels (default 1), and the candidate whose cell means
-are closest to the template's wins. No sub-pixel refinement. Score:
+tell a centred dark object from a patch of the same average grey). The image is first
+visited on a coarse grid of placements every ``stride_px`` processed pixels (default: one
+cell), as the paper's image sub-blocks; the best coarse placement is then refined to the
+best whole pixel within one stride around it. No sub-pixel refinement. Score:
 ``1 − rms(cell difference) / std(template)``, clipped to [0, 1].
 """
 
@@ -15,6 +16,7 @@ from typing import cast
 import cv2
 import numpy as np
 import numpy.typing as npt
+from numpy.lib.stride_tricks import as_strided
 
 from alice.errors import ConfigError
 from alice.messages import Frame, Target
@@ -52,13 +54,20 @@ class GreyLevelLocator:
                 f"grey-level cells must be between 1 and the decimated template size "
                 f"({tw}×{th}); got {cells}"
             )
+        if stride_px is not None and stride_px < 1:
+            raise ConfigError(f"grey-level stride must be ≥ 1 pixel; got {stride_px}")
         self._cells = cells
         self._cell_w_px = tw // cells
         self._cell_h_px = th // cells
-        if stride_px is not None and stride_px < 1:
-            raise ConfigError(f"grey-level stride must be ≥ 1 pixel; got {stride_px}")
-        self._stride_px = stride_px or 1
-        self._signature = self._signature_at(cell_means(self._template, *self._cell_size), 0, 0)
+        self._stride_px = stride_px or min(self._cell_w_px, self._cell_h_px)
+        means = cell_means(self._template, self._cell_w_px, self._cell_h_px)
+        self._signature = np.array(
+            [
+                [means[i * self._cell_h_px, j * self._cell_w_px] for j in range(cells)]
+                for i in range(cells)
+            ],
+            np.float32,
+        )[:, :, None, None]
         self._scale = max(float(self._template.std()), 1.0)
         self._hysteresis = hysteresis or LostHysteresis()
 
@@ -66,17 +75,8 @@ class GreyLevelLocator:
     def factor(self) -> int:
         return self._factor
 
-    @property
-    def _cell_size(self) -> tuple[int, int]:
-        return self._cell_w_px, self._cell_h_px
-
     def reset(self) -> None:
         self._hysteresis.reset()
-
-    def _signature_at(self, means: FloatArray, u_px: int, v_px: int) -> FloatArray:
-        rows = [v_px + i * self._cell_h_px for i in range(self._cells)]
-        cols = [u_px + j * self._cell_w_px for j in range(self._cells)]
-        return means[np.ix_(rows, cols)].ravel()
 
     def locate(self, frame: Frame) -> Target:
         image = preprocess(frame.image, self._factor)
@@ -91,21 +91,18 @@ class GreyLevelLocator:
                 f"template {tw * k}×{th * k} px is larger than the "
                 f"{image.shape[1] * k}×{image.shape[0] * k} px frame; cut a smaller template"
             )
-        means = cell_means(image, *self._cell_size)
+        means = cell_means(image, self._cell_w_px, self._cell_h_px)
+        max_u, max_v = image.shape[1] - tw, image.shape[0] - th
         s = self._stride_px
-        us = np.arange(0, image.shape[1] - tw + 1, s)
-        vs = np.arange(0, image.shape[0] - th + 1, s)
-        cost = np.zeros((vs.size, us.size), np.float32)
-        for i in range(self._cells):
-            for j in range(self._cells):
-                grid = means[np.ix_(vs + i * self._cell_h_px, us + j * self._cell_w_px)]
-                cost += (grid - self._signature[i * self._cells + j]) ** 2
-        iv, iu = np.unravel_index(int(np.argmin(cost)), cost.shape)
-        rms = float(np.sqrt(cost[iv, iu] / (self._cells * self._cells)))
-        score = float(np.clip(1.0 - rms / self._scale, 0.0, 1.0))
+        u, v, _ = self._best(means, (0, 0), (max_u // s + 1, max_v // s + 1), s)
+        u0, v0 = max(0, u - s + 1), max(0, v - s + 1)
+        u1, v1 = min(max_u, u + s - 1), min(max_v, v + s - 1)
+        u, v, cost = self._best(means, (u0, v0), (u1 - u0 + 1, v1 - v0 + 1), 1)
+        rms = (cost / (self._cells * self._cells)) ** 0.5
+        score = min(1.0, max(0.0, 1.0 - rms / self._scale))
         return Target(
-            x_px=float(us[iu]) + (tw - 1) / 2.0,
-            y_px=float(vs[iv]) + (th - 1) / 2.0,
+            x_px=u + (tw - 1) / 2.0,
+            y_px=v + (th - 1) / 2.0,
             score=score,
             lost=self._hysteresis.update(score),
             width_px=int(image.shape[1]),
@@ -113,3 +110,22 @@ class GreyLevelLocator:
             frame_seq=frame_seq,
             t_s=t_s,
         )
+
+    def _best(
+        self, means: FloatArray, origin: tuple[int, int], count: tuple[int, int], stride: int
+    ) -> tuple[int, int, float]:
+        """Best placement among ``origin + (i, j)·stride`` for ``count`` = (n_u, n_v):
+        (u, v, Σ cell diff²). All cells of all placements are one strided view of ``means``."""
+        (u0, v0), (n_u, n_v) = origin, count
+        rs, cs = means.strides
+        cells = as_strided(
+            means[v0:, u0:],
+            shape=(self._cells, self._cells, n_v, n_u),
+            strides=(self._cell_h_px * rs, self._cell_w_px * cs, stride * rs, stride * cs),
+            writeable=False,
+        )
+        diff = (cells - self._signature).reshape(-1, n_v, n_u)
+        np.square(diff, out=diff)
+        cost = diff.sum(axis=0)
+        best, _, (iu, iv), _ = cv2.minMaxLoc(cost)
+        return u0 + iu * stride, v0 + iv * stride, float(best)

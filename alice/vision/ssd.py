@@ -48,34 +48,53 @@ def resolve_method(method: SsdMethod, template_w_px: int, template_h_px: int) ->
     return SsdMethod.CCORR_BOX
 
 
+class SsdMatcher:
+    """A template prepared once (float kernel, Σ T², method) for many SSD surfaces."""
+
+    def __init__(self, template: npt.NDArray[np.uint8], method: SsdMethod = SsdMethod.AUTO) -> None:
+        self.template = np.ascontiguousarray(template)
+        self.h_px, self.w_px = (int(n) for n in self.template.shape[:2])
+        self.method = resolve_method(method, self.w_px, self.h_px)
+        self._kernel = self.template.astype(np.float32)
+        flat = self.template.ravel().astype(np.float64)
+        self.sum_t2 = float(np.dot(flat, flat))
+
+    def surface(self, image: npt.NDArray[np.uint8]) -> FloatImage:
+        """SSD of the template at every valid placement in ``image`` (grey uint8).
+
+        Returns float32 of shape (H − h + 1, W − w + 1). The composed methods subtract
+        large sums in float32, so values carry an absolute error of a few grey levels² and
+        may dip just below 0 at a perfect match; where a distinct minimum is, is unaffected.
+        """
+        th, tw = self.h_px, self.w_px
+        if self.method == SsdMethod.SQDIFF:
+            return cast(FloatImage, cv2.matchTemplate(image, self.template, cv2.TM_SQDIFF))
+        valid_h = image.shape[0] - th + 1
+        valid_w = image.shape[1] - tw + 1
+        if self.method == SsdMethod.CCORR_BOX:
+            corr = cv2.matchTemplate(image, self.template, cv2.TM_CCORR)
+        else:
+            full = cv2.filter2D(
+                image.astype(np.float32),
+                cv2.CV_32F,
+                self._kernel,
+                anchor=(0, 0),
+                borderType=cv2.BORDER_CONSTANT,
+            )
+            corr = full[:valid_h, :valid_w]
+        box = cv2.sqrBoxFilter(image, cv2.CV_32F, (tw, th), anchor=(0, 0), normalize=False)
+        return cast(
+            FloatImage, cv2.addWeighted(box[:valid_h, :valid_w], 1.0, corr, -2.0, self.sum_t2)
+        )
+
+
 def ssd_surface(
     image: npt.NDArray[np.uint8],
     template: npt.NDArray[np.uint8],
     method: SsdMethod = SsdMethod.AUTO,
 ) -> FloatImage:
-    """SSD of ``template`` at every valid placement in ``image`` (both grey uint8).
-
-    Returns a float32 array of shape (H − h + 1, W − w + 1). The composed methods subtract
-    large sums in float32, so values carry an absolute error of a few grey levels² (always
-    ≥ 0 after clamping); the location of a distinct minimum is unaffected.
-    """
-    th, tw = template.shape[:2]
-    chosen = resolve_method(method, tw, th)
-    if chosen == SsdMethod.SQDIFF:
-        return cast(FloatImage, cv2.matchTemplate(image, template, cv2.TM_SQDIFF))
-    valid_h = image.shape[0] - th + 1
-    valid_w = image.shape[1] - tw + 1
-    if chosen == SsdMethod.CCORR_BOX:
-        corr = cv2.matchTemplate(image, template, cv2.TM_CCORR)
-        src = image
-    else:
-        src = image.astype(np.float32)
-        full = cv2.filter2D(src, cv2.CV_32F, template.astype(np.float32), anchor=(0, 0))
-        corr = full[:valid_h, :valid_w]
-    box = cv2.sqrBoxFilter(src, cv2.CV_32F, (tw, th), anchor=(0, 0), normalize=False)
-    sum_t2 = float(np.dot(template.ravel().astype(np.float64), template.ravel()))
-    out = cv2.addWeighted(box[:valid_h, :valid_w], 1.0, corr, -2.0, sum_t2)
-    return cast(FloatImage, cv2.max(out, 0.0))
+    """``SsdMatcher(template, method).surface(image)`` for one-off use."""
+    return SsdMatcher(template, method).surface(image)
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,7 +111,7 @@ def parabola_offset(left: float, centre: float, right: float) -> float:
     curvature = left - 2.0 * centre + right
     if curvature <= 0.0:
         return 0.0
-    return float(np.clip((left - right) / (2.0 * curvature), -0.5, 0.5))
+    return min(0.5, max(-0.5, (left - right) / (2.0 * curvature)))
 
 
 def parabola_drop(left: float, centre: float, right: float, offset: float) -> float:

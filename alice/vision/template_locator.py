@@ -6,8 +6,9 @@ grey level scores 0 (it matches no better than a blank wall); a uniform brightne
 of Δ grey levels costs Δ² / var(T).
 
 With ``search_radius_px`` set, a found target is first searched for within that many
-processed pixels of its last placement; if the best match there is weak or on the window's
-edge, the whole image is searched in the same call.
+processed pixels of its last placement — only that part of the frame is converted to grey
+and decimated — and if the best match there is weak or on the window's edge, the whole
+frame is searched in the same call.
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ import numpy as np
 from alice.errors import ConfigError
 from alice.messages import Frame, Target
 from alice.vision.locator import LostHysteresis
-from alice.vision.preprocess import GreyImage, check_factor, decimate, preprocess
-from alice.vision.ssd import Minimum, SsdMethod, refined_minimum, ssd_surface
+from alice.vision.preprocess import GreyImage, check_divides, check_factor, decimate, preprocess
+from alice.vision.ssd import Minimum, SsdMatcher, SsdMethod, refined_minimum
 from alice.vision.template import Template
 
 
@@ -31,7 +32,7 @@ def trim_to_factor(template: Template, factor: int) -> GreyImage:
             f"template {template.w_px}×{template.h_px} is smaller than one {factor}×{factor} "
             f"block; use a larger template or a smaller decimation factor"
         )
-    return template.image[:h_px, :w_px]
+    return np.ascontiguousarray(template.image[:h_px, :w_px])
 
 
 class TemplateLocator:
@@ -49,10 +50,10 @@ class TemplateLocator:
         self._factor = check_factor(factor)
         if search_radius_px is not None and search_radius_px < 1:
             raise ConfigError(f"search radius must be ≥ 1 processed pixel; got {search_radius_px}")
-        self._template = np.ascontiguousarray(decimate(trim_to_factor(template, factor), factor))
-        centred = self._template.astype(np.float64) - self._template.mean()
+        processed = decimate(trim_to_factor(template, factor), factor)
+        self._matcher = SsdMatcher(processed, method)
+        centred = processed.astype(np.float64) - processed.mean()
         self._energy = max(float(np.sum(centred * centred)), 1.0)
-        self._method = method
         self._hysteresis = hysteresis or LostHysteresis()
         self._search_radius_px = search_radius_px
         self._last: Minimum | None = None
@@ -64,79 +65,83 @@ class TemplateLocator:
     @property
     def template_size_px(self) -> tuple[int, int]:
         """(w, h) of the decimated template."""
-        return int(self._template.shape[1]), int(self._template.shape[0])
+        return self._matcher.w_px, self._matcher.h_px
 
     def reset(self) -> None:
         self._last = None
         self._hysteresis.reset()
 
     def locate(self, frame: Frame) -> Target:
-        image = preprocess(frame.image, self._factor)
-        return self.locate_processed(image, frame.seq, frame.t_s)
+        k = self._factor
+        h_px, w_px = frame.image.shape[:2]
+        check_divides(w_px, h_px, k)
+        self._check_fits(w_px // k, h_px // k)
+        best = self._search_window(frame.image) if self._window_usable() else None
+        if best is None:
+            best = refined_minimum(self._matcher.surface(preprocess(frame.image, k)))
+        return self._target(best, w_px // k, h_px // k, frame.seq, frame.t_s)
 
     def locate_processed(self, image: GreyImage, frame_seq: int = 0, t_s: float = 0.0) -> Target:
-        """Locate in an already grey, decimated image (what ``locate`` does after preprocessing)."""
-        self._check_fits(image)
-        best = self._search_window(image) if self._window_usable() else None
-        if best is None:
-            best = refined_minimum(ssd_surface(image, self._template, self._method))
+        """Locate in an already grey, decimated image (always a whole-image search)."""
+        self._check_fits(image.shape[1], image.shape[0])
+        best = refined_minimum(self._matcher.surface(image))
+        return self._target(best, image.shape[1], image.shape[0], frame_seq, t_s)
+
+    def _target(self, best: Minimum, w_px: int, h_px: int, frame_seq: int, t_s: float) -> Target:
         score = self._score(best.ssd)
-        lost = self._hysteresis.update(score)
         self._last = best
-        tw, th = self.template_size_px
         return Target(
-            x_px=best.u_px + (tw - 1) / 2.0,
-            y_px=best.v_px + (th - 1) / 2.0,
+            x_px=best.u_px + (self._matcher.w_px - 1) / 2.0,
+            y_px=best.v_px + (self._matcher.h_px - 1) / 2.0,
             score=score,
-            lost=lost,
-            width_px=int(image.shape[1]),
-            height_px=int(image.shape[0]),
+            lost=self._hysteresis.update(score),
+            width_px=w_px,
+            height_px=h_px,
             frame_seq=frame_seq,
             t_s=t_s,
         )
 
     def _score(self, ssd: float) -> float:
-        return float(np.clip(1.0 - ssd / self._energy, 0.0, 1.0))
+        return min(1.0, max(0.0, 1.0 - ssd / self._energy))
 
     def _window_usable(self) -> bool:
-        return (
-            self._search_radius_px is not None
-            and self._last is not None
-            and not self._hysteresis.lost
-        )
+        windowed = self._search_radius_px is not None and self._last is not None
+        return windowed and not self._hysteresis.lost
 
-    def _search_window(self, image: GreyImage) -> Minimum | None:
-        """Best placement within the radius of the last one, or ``None`` to search everywhere."""
+    def _search_window(self, image: np.ndarray) -> Minimum | None:
+        """Best placement within the radius of the last one, or ``None`` to search everywhere.
+
+        Only the frame region under the window is converted and decimated.
+        """
         assert self._last is not None and self._search_radius_px is not None
-        r = self._search_radius_px
+        k, r = self._factor, self._search_radius_px
         tw, th = self.template_size_px
-        max_u = image.shape[1] - tw
-        max_v = image.shape[0] - th
+        max_u = image.shape[1] // k - tw
+        max_v = image.shape[0] // k - th
         u0 = max(0, round(self._last.u_px) - r)
         v0 = max(0, round(self._last.v_px) - r)
         u1 = min(max_u, round(self._last.u_px) + r)
         v1 = min(max_v, round(self._last.v_px) + r)
         if u1 < u0 or v1 < v0:
             return None
-        window = image[v0 : v1 + th, u0 : u1 + tw]
-        surface = ssd_surface(window, self._template, self._method)
-        found = refined_minimum(surface)
+        crop = image[v0 * k : (v1 + th) * k, u0 * k : (u1 + tw) * k]
+        found = refined_minimum(self._matcher.surface(preprocess(np.ascontiguousarray(crop), k)))
+        cu, cv = round(found.u_px), round(found.v_px)
         on_edge = (
-            (round(found.u_px) == 0 and u0 > 0)
-            or (round(found.u_px) == u1 - u0 and u1 < max_u)
-            or (round(found.v_px) == 0 and v0 > 0)
-            or (round(found.v_px) == v1 - v0 and v1 < max_v)
+            (cu == 0 and u0 > 0)
+            or (cu == u1 - u0 and u1 < max_u)
+            or (cv == 0 and v0 > 0)
+            or (cv == v1 - v0 and v1 < max_v)
         )
         if on_edge or self._score(found.ssd) < self._hysteresis.lose_below:
             return None
         return Minimum(found.u_px + u0, found.v_px + v0, found.ssd)
 
-    def _check_fits(self, image: GreyImage) -> None:
+    def _check_fits(self, w_px: int, h_px: int) -> None:
         tw, th = self.template_size_px
-        if tw > image.shape[1] or th > image.shape[0]:
+        if tw > w_px or th > h_px:
             k = self._factor
             raise ConfigError(
-                f"template {tw * k}×{th * k} px is larger than the "
-                f"{image.shape[1] * k}×{image.shape[0] * k} px frame; "
-                f"cut a template smaller than the frame"
+                f"template {tw * k}×{th * k} px is larger than the {w_px * k}×{h_px * k} px "
+                f"frame; cut a template smaller than the frame"
             )
