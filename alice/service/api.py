@@ -155,7 +155,7 @@ def _check_region(region: Region, status: Status) -> None:
         )
 
 
-def _write_routes(control: RobotControl, settings: ApiSettings, guard: Any) -> APIRouter:
+def _learning_routes(control: RobotControl, guard: Any) -> APIRouter:
     router = APIRouter(tags=["control"], dependencies=[guard], responses=_AUTH_ERRORS)
 
     @router.put("/controller", response_model=ControllerState)
@@ -175,6 +175,12 @@ def _write_routes(control: RobotControl, settings: ApiSettings, guard: Any) -> A
                 [{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]
             ) from None
         return control.set_params(merged)
+
+    return router
+
+
+def _target_routes(control: RobotControl, settings: ApiSettings, guard: Any) -> APIRouter:
+    router = APIRouter(tags=["control"], dependencies=[guard], responses=_AUTH_ERRORS)
 
     @router.post("/template", response_model=TemplateAccepted, status_code=202)
     async def post_template(
@@ -199,6 +205,12 @@ def _write_routes(control: RobotControl, settings: ApiSettings, guard: Any) -> A
         if region is not None:
             _check_region(region, control.status())
         return control.lock_region(region)
+
+    return router
+
+
+def _motion_routes(control: RobotControl, guard: Any) -> APIRouter:
+    router = APIRouter(tags=["control"], dependencies=[guard], responses=_AUTH_ERRORS)
 
     @router.post("/episode/end", response_model=Ack, status_code=202)
     async def end_episode() -> Ack:
@@ -342,7 +354,10 @@ def create_app(
     app.add_exception_handler(RequestValidationError, _validation_answer)
     app.add_exception_handler(ControlRejectedError, _rejected_answer)
     app.include_router(_read_routes(control))
-    app.include_router(_write_routes(control, settings, _bearer_guard(token, failures)))
+    guard = _bearer_guard(token, failures)
+    app.include_router(_learning_routes(control, guard))
+    app.include_router(_target_routes(control, settings, guard))
+    app.include_router(_motion_routes(control, guard))
     app.include_router(_view_routes(control, settings, gate, counts, failures))
     return app
 
