@@ -26,6 +26,7 @@ Cell = tuple[Algorithm, str]
 
 A = Algorithm
 ALPHA = 0.05
+_TINY = 1e-9  # spreads below this (relative) are rounding noise: treat the data as exact
 LEARNERS = tuple(a for a in Algorithm if a is not A.CLASSICAL)
 
 
@@ -190,13 +191,13 @@ def _one_sided(left: FloatArray, right: FloatArray, paired: bool) -> tuple[float
     if paired:
         d = right - left
         sd = float(np.std(d, ddof=1)) if d.size > 1 else 0.0
-        if sd == 0.0 or not math.isfinite(sd):
+        if sd <= _TINY * max(1.0, float(np.abs(d).max())) or not math.isfinite(sd):
             return (0.0 if d.mean() > 0 else 1.0), (math.inf if d.mean() > 0 else 0.0)
         p = float(stats.ttest_rel(right, left, alternative="greater").pvalue)
         return p, float(d.mean() / sd)
     pooled = math.sqrt((np.var(left, ddof=1) + np.var(right, ddof=1)) / 2.0)
     gap = float(right.mean() - left.mean())
-    if pooled == 0.0 or not math.isfinite(pooled):
+    if pooled <= _TINY * max(1.0, abs(gap)) or not math.isfinite(pooled):
         return (0.0 if gap > 0 else 1.0), (math.inf if gap > 0 else 0.0)
     p = float(stats.ttest_ind(right, left, equal_var=False, alternative="greater").pvalue)
     return p, gap / pooled

@@ -81,7 +81,7 @@ def run_batch(specs: Sequence[RunSpec], progress: Progress | None = None) -> lis
 
 
 def plan_batches(
-    specs: Sequence[RunSpec], jobs: int, max_batch: int = 400, min_batch: int = 64
+    specs: Sequence[RunSpec], jobs: int, max_batch: int = 400, min_batch: int = 160
 ) -> list[list[int]]:
     """Indices of ``specs`` grouped into batches, largest work first.
 

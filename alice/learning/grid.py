@@ -30,6 +30,9 @@ STATE_DIRECTION: IntArray = np.array(
 )
 
 
+_COLUMN_ROW_WEIGHTS = np.array([1, 3], dtype=np.int64)
+
+
 @dataclass(frozen=True, slots=True)
 class Grid:
     """Half-sizes of the centre cell S4 along x and y, in processed-image pixels."""
@@ -44,12 +47,13 @@ class Grid:
         return cls(params.deadband_px, params.deadband_px)
 
     def encode(self, offset_px: FloatArray) -> IntArray:
-        """States (B,) of offsets (B, 2): each axis is below, inside or beyond the centre cell."""
-        ex = offset_px[:, 0]
-        ey = offset_px[:, 1]
-        col = (ex > self.half_x_px).astype(np.int64) + (ex >= -self.half_x_px)
-        row = (ey > self.half_y_px).astype(np.int64) + (ey >= -self.half_y_px)
-        return np.asarray(3 * row + col, dtype=np.int64)
+        """States (B,) of offsets (B, 2): each axis is below, inside or beyond the centre cell.
+
+        Per axis, (e > h) + (e ≥ −h) is 0 below, 1 inside, 2 beyond; state = col + 3·row.
+        """
+        half = np.array([self.half_x_px, self.half_y_px])
+        cell = (offset_px > half).astype(np.int64) + (offset_px >= -half)
+        return np.asarray(cell @ _COLUMN_ROW_WEIGHTS)
 
 
 @dataclass(frozen=True)

@@ -149,9 +149,12 @@ class BatchLearner:
         assert self._controller is not None
         self.episode_length += 1
         self._record(t, steps, u)
+        p = self.params
+        if self.episode_length.max() < p.t_min:
+            return np.zeros(self.batch, dtype=np.bool_)  # no run can end yet: skip V(s), V(s')
         v_s = self._controller.values(t.s)
         v_s2 = self._controller.values(t.s2)
-        ended = episode_ends(self.episode_length, v_s, v_s2, self.params.t_min, self.params.t_max)
+        ended = episode_ends(self.episode_length, v_s, v_s2, p.t_min, p.t_max)
         if ended.any():
             for i in np.flatnonzero(ended):
                 self._finished[int(i)] = self._ethogram.rows(int(i))

@@ -78,6 +78,12 @@ class Worlds:
     noise: FloatArray
     n_steps: int
 
+    def per_step(self) -> tuple[FloatArray, FloatArray]:
+        """(target, noise) as (n_steps, B, 2) arrays: what controller step n sees, contiguous."""
+        seen = target_moves_seen(self.n_steps)
+        targets = np.ascontiguousarray(self.targets[:, seen].transpose(1, 0, 2))
+        return targets, np.ascontiguousarray(self.noise.transpose(1, 0, 2))
+
 
 def build_worlds(scenarios: Sequence[Scenario], seeds: Sequence[Seed]) -> Worlds:
     """Each run's trajectory and noise from its own generator; all runs share n_steps."""
@@ -146,16 +152,16 @@ def simulate(
     """Run the closed loop for ``worlds.n_steps`` steps; ``progress(k)`` reports k new steps."""
     batch = learner.batch
     half_view = np.array([learner.params.image_width_px, learner.params.image_height_px]) / 2.0
-    seen = target_moves_seen(worlds.n_steps)
+    targets, noise = worlds.per_step()
     camera = worlds.targets[:, 0].copy()
     error = ErrorAccumulator(batch, worlds.n_steps, WINDOW_STEPS)
     rf = learner.rough_feedback
     nu_bars: list[list[float]] = [[] for _ in range(batch)]
     n_classes: list[list[int]] = [[] for _ in range(batch)]
     for n in range(worlds.n_steps):
-        true_offset = worlds.targets[:, seen[n]] - camera
+        true_offset = targets[n] - camera
         error.add(true_offset)
-        perceived = true_offset + worlds.noise[:, n]
+        perceived = true_offset + noise[n]
         np.minimum(np.maximum(perceived, -half_view, out=perceived), half_view, out=perceived)
         out = learner.step(perceived)
         camera += out.moves
