@@ -2,8 +2,8 @@
 
     .venv/bin/python benchmarks/bench_servo.py --duration-s 60
 
-For each event loop (the default asyncio loop, uvloop) and each load (idle, one CPU-heavy
-neighbour process) it runs ServoScheduler + SerialLink in this process for
+For each event loop (the default asyncio loop, uvloop, uvloop on SCHED_FIFO) and each
+load (idle, one CPU-heavy neighbour process) it runs ServoScheduler + SerialLink in this process for
 ``--duration-s`` against ``alice virtual-pic`` running as its own process, and reports
 lateness median/p99/max, missed windows, bytes and frames per cycle each way, and this
 process's CPU time per cycle. Prints a Markdown table (for docs/BENCHMARKS.md) and JSON.
@@ -85,12 +85,21 @@ async def _measure(device: str, duration_s: float) -> dict[str, Any]:
     return result
 
 
-def _run_loop(kind: str, main: Callable[[], Coroutine[Any, Any, dict[str, Any]]]) -> Any:
-    if kind == "uvloop":
-        import uvloop
+def _run_loop(variant: str, main: Callable[[], Coroutine[Any, Any, dict[str, Any]]]) -> Any:
+    """``asyncio`` | ``uvloop``, optionally ``+fifo``: this process on SCHED_FIFO priority 10
+    for the run (what ``CPUSchedulingPolicy=fifo`` in a systemd unit gives the service)."""
+    loop, _, policy = variant.partition("+")
+    if policy == "fifo":
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    try:
+        if loop == "uvloop":
+            import uvloop
 
-        return uvloop.run(main())
-    return asyncio.run(main())
+            return uvloop.run(main())
+        return asyncio.run(main())
+    finally:
+        if policy == "fifo":
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def _start_pic(tmp: str) -> tuple[subprocess.Popen[str], str]:
@@ -111,7 +120,7 @@ def _start_pic(tmp: str) -> tuple[subprocess.Popen[str], str]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration-s", type=float, default=60.0)
-    parser.add_argument("--loops", default="asyncio,uvloop")
+    parser.add_argument("--loops", default="asyncio,uvloop,uvloop+fifo")
     parser.add_argument("--loads", default="idle,busy")
     parser.add_argument("--json", type=Path, default=None, help="also write results here")
     args = parser.parse_args()
