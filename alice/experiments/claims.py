@@ -1,12 +1,15 @@
 """The claims check: every claim of SPEC §6 tested across seeds in simulation.
 
-A claim is a set of comparisons "cell A < cell B" (a cell is an algorithm in a column).
+A claim is a set of comparisons "cell A < cell B" (a cell is an algorithm in a column);
+a comparison supports it when B − A is at least ``MIN_GAP_PX`` (0.05 px — smaller gaps
+are not a material difference in tracking) and significant.
 Within one column the runs of different algorithms see the same worlds (same seeds), so
 comparisons are paired (t-test on per-seed differences); across columns they are not
 (Welch's t-test). A claim holds when every one of its comparisons is significant in the
 claimed direction (one-sided p < 0.05) — an intersection-union test, so the claim's p is
-the largest of its comparisons' p. It does not hold when any comparison goes the wrong
-way; otherwise it is inconclusive. Nothing here is tuned to make a claim hold.
+the largest of its comparisons' p. It does not hold when any comparison's mean gap falls
+short of ``MIN_GAP_PX`` (or goes the wrong way); otherwise it is inconclusive. Nothing
+here is tuned to make a claim hold.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ Cell = tuple[Algorithm, str]
 
 A = Algorithm
 ALPHA = 0.05
+MIN_GAP_PX = 0.05  # a gap smaller than this is not a material difference in tracking error
 _TINY = 1e-9  # spreads below this (relative) are rounding noise: treat the data as exact
 LEARNERS = tuple(a for a in Algorithm if a is not A.CLASSICAL)
 
@@ -59,8 +63,8 @@ class ComparisonResult:
 
     @property
     def significant(self) -> bool:
-        """Significant in the claimed direction, with a gap compatible with any band."""
-        return self.p_value < ALPHA and self.diff_px > 0 and not self.outside_band
+        """Significant and material in the claimed direction, compatible with any band."""
+        return self.p_value < ALPHA and self.diff_px >= MIN_GAP_PX and not self.outside_band
 
     @property
     def outside_band(self) -> bool:
@@ -241,7 +245,7 @@ def check_claim(claim: Claim, cells: Mapping[Cell, FloatArray]) -> ClaimResult |
     weakest = max(results, key=lambda r: (not r.significant, r.p_value, -r.diff_px))
     if all(r.significant for r in results):
         verdict = "holds"
-    elif any(r.diff_px <= 0 or r.outside_band for r in results):
+    elif any(r.diff_px < MIN_GAP_PX or r.outside_band for r in results):
         verdict = "does not hold"
     else:
         verdict = "inconclusive"

@@ -39,7 +39,7 @@ def test_a_difference_lost_in_the_spread_is_inconclusive() -> None:
         (A.SARSA, "5min"): 3.0 + rng.normal(0, 1.0, SEEDS),
     }
     sarsa = cells[(A.SARSA, "5min")]
-    cells[(A.SARSA, "5min")] = sarsa - sarsa.mean() + cells[(A.RF_SARSA, "5min")].mean() + 0.01
+    cells[(A.SARSA, "5min")] = sarsa - sarsa.mean() + cells[(A.RF_SARSA, "5min")].mean() + 0.2
     result = check_claim(_claim("5min-rfsarsa-below-sarsa"), cells)
     assert result is not None and result.verdict == "inconclusive"
 
@@ -60,6 +60,14 @@ def test_the_band_of_a_sized_claim_is_checked() -> None:
     assert result is not None and result.verdict == "does not hold"
     cells = _cells({(A.RF_ACTOR_CRITIC, "1min"): 3.0, (A.ACTOR_CRITIC, "1min"): 3.15})
     assert check_claim(_claim("1min-rfac-below-ac"), cells).verdict == "holds"  # type: ignore[union-attr]
+
+
+def test_a_tiny_exact_gap_is_not_material() -> None:
+    # deterministic runs (no spread) 0.002 px apart: "significant", but not a difference
+    cells = {(A.CLASSICAL, "1min"): np.full(5, 3.800), (A.CLASSICAL, "5min"): np.full(5, 3.802)}
+    result = check_claim(_claim("5min-classical-worse-than-1min"), cells)
+    assert result is not None and result.verdict == "does not hold"
+    assert result.weakest.p_value == 0.0
 
 
 def test_cross_column_comparisons_are_unpaired_and_zero_spread_is_handled() -> None:
