@@ -1,0 +1,156 @@
+"""Benchmark of the experiment engine (learning core + geometric loop).
+
+Measures, on this machine, in one run:
+  1. steps/s per controller with the Table I batch (2 variants × 4 columns × 20 seeds = 160
+     runs in lock-step), against a baseline of the same runs one at a time (B = 1);
+  2. the service's view: one OnlineLearner.step (B = 1), median and p99 latency;
+  3. the whole Table I (7 × 5 × 20 runs, ≈ 8.8 M steps) through the engine with --jobs 2,
+     and the full `alice experiment table1 --seeds 20 --jobs 2` command (wall, peak memory).
+
+Usage:  .venv/bin/python benchmarks/bench_engine.py [--repeats 3] [--steps 3000] [--skip-cli]
+Medians over --repeats; CPU time is reported beside wall time because the machine is shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from alice.experiments.engine import run_specs, total_steps
+from alice.experiments.table1 import COLUMNS, plan_table1
+from alice.learning.learner import BatchLearner
+from alice.learning.online import OnlineLearner
+from alice.learning.params import Algorithm, LearningParams
+from alice.sim.geometric import Scenario, build_worlds, simulate
+
+FAMILIES = (Algorithm.CLASSICAL, Algorithm.ACTOR_CRITIC, Algorithm.Q_LEARNING, Algorithm.SARSA)
+FIVE_MIN_COLUMNS = ("5min", "speed", "random", "noise")
+
+
+def _timed(fn: Callable[[], object]) -> tuple[float, float]:
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
+def _batch(family: Algorithm, steps: int, seeds: int) -> tuple[BatchLearner, object]:
+    variants = [family] if family is Algorithm.CLASSICAL else [family, Algorithm(family + 3)]
+    algorithms, scenarios, seed_list = [], [], []
+    for variant in variants:
+        for column in FIVE_MIN_COLUMNS:
+            base = COLUMNS[column]
+            scenario = Scenario(base.trajectory, base.speed_px, base.noise, duration_s=steps * 0.02)
+            for seed in range(seeds):
+                algorithms.append(variant)
+                scenarios.append(scenario)
+                seed_list.append(seed)
+    worlds = build_worlds(scenarios, seed_list)
+    return BatchLearner(algorithms, LearningParams(), seed_list), worlds
+
+
+def per_controller(steps: int, repeats: int) -> None:
+    print(f"\n## 1. steps/s per controller ({steps} steps per run, median of {repeats})")
+    print(
+        "| controller | runs in lock-step | batched M steps/s (wall / cpu)"
+        " | B=1 one-by-one k steps/s (cpu) | ratio |"
+    )
+    print("|---|---:|---:|---:|---:|")
+    for family in FAMILIES:
+        batched, single = [], []
+        n_runs = 0
+        for _ in range(repeats):
+            learner, worlds = _batch(family, steps, 20)
+            n_runs = learner.batch
+            wall, cpu = _timed(lambda: simulate(learner, worlds))  # noqa: B023
+            batched.append((n_runs * steps / wall, n_runs * steps / cpu))
+            one, w1 = _batch(family, steps, 1)
+            alone = BatchLearner([one.algorithms[0]], LearningParams(), [0])
+            sub = type(w1)(w1.targets[:1], w1.noise[:1], w1.n_steps)  # type: ignore[call-arg]
+            _, cpu1 = _timed(lambda: simulate(alone, sub))  # noqa: B023
+            single.append(steps / cpu1)
+        wall_rate = statistics.median(b[0] for b in batched)
+        cpu_rate = statistics.median(b[1] for b in batched)
+        one_rate = statistics.median(single)
+        print(
+            f"| {family.canonical} (+RF) | {n_runs} | {wall_rate / 1e6:.2f} / {cpu_rate / 1e6:.2f}"
+            f" | {one_rate / 1e3:.1f} | {cpu_rate / one_rate:.0f}× |"
+        )
+
+
+def online_latency() -> None:
+    print("\n## 2. OnlineLearner.step (B = 1, the service's 20 ms tick)")
+    print("| algorithm | median µs | p99 µs |")
+    print("|---|---:|---:|")
+    rng = np.random.default_rng(0)
+    offsets = rng.uniform(-20, 20, size=(5000, 2))
+    for name in ("classical", "actor_critic", "q_learning", "rf_sarsa"):
+        learner = OnlineLearner(name, seed=0)
+        times = []
+        for ex, ey in offsets:
+            t = time.perf_counter()
+            learner.step((float(ex), float(ey)))
+            times.append(time.perf_counter() - t)
+        us = np.array(times[100:]) * 1e6
+        print(f"| {name} | {np.median(us):.0f} | {np.percentile(us, 99):.0f} |")
+
+
+def whole_table(repeats: int) -> None:
+    specs = plan_table1(list(range(20)))
+    steps = total_steps(specs)
+    print(f"\n## 3. whole Table I: {len(specs)} runs, {steps:,} steps (median of {repeats})")
+    print("| what | jobs | wall s | M steps/s | M steps/s per core |")
+    print("|---|---:|---:|---:|---:|")
+    walls = [_timed(lambda: run_specs(specs, jobs=2))[0] for _ in range(repeats)]
+    wall = statistics.median(walls)
+    print(
+        f"| engine (run_specs) | 2 | {wall:.1f} | {steps / wall / 1e6:.2f}"
+        f" | {steps / wall / 2e6:.2f} |"
+    )
+
+
+def whole_command() -> None:
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [sys.executable, "-m", "alice", "experiment", "table1"]
+        cmd += ["--seeds", "20", "--jobs", "2", "--out", out, "--quiet"]
+        t = time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True)
+        wall = time.perf_counter() - t
+    peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    print(
+        "| `alice experiment table1 --seeds 20 --jobs 2` (runs, claims, files, plots)"
+        f" | 2 | {wall:.1f} | — | — |"
+    )
+    print(f"\npeak resident memory of one process of that command: {peak_mb:.0f} MB")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--skip-cli", action="store_true")
+    args = parser.parse_args()
+    load = os.getloadavg()
+    print(f"# bench_engine — {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs,"
+          f" Python {platform.python_version()}, numpy {np.__version__}")  # fmt: skip
+    print(f"load average at start: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    per_controller(args.steps, args.repeats)
+    online_latency()
+    whole_table(args.repeats)
+    if not args.skip_cli:
+        whole_command()
+    print(f"\nload average at end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
