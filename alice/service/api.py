@@ -24,8 +24,9 @@ from collections.abc import AsyncIterator, Iterator, Sequence
 from importlib import resources
 from typing import Annotated, Any
 
+import anyio
 import uvicorn
-from fastapi import APIRouter, Body, Depends, FastAPI, File, HTTPException, Request, Response
+from fastapi import Body, Depends, FastAPI, File, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -61,7 +62,7 @@ log = logging.getLogger(__name__)
 
 MJPEG_BOUNDARY = "frame"
 MULTIPART_OVERHEAD_BYTES = 64 * 1024
-_AUTH_ERRORS: dict[int | str, dict[str, Any]] = {
+_GUARDED: dict[int | str, dict[str, Any]] = {
     401: {"model": Problem, "description": "missing or wrong bearer token"},
     409: {"model": Problem, "description": "the robot cannot do this now"},
 }
@@ -113,32 +114,30 @@ def _bearer_guard(token: ApiToken, failures: Counter[str]) -> Any:
     return Depends(require_token)
 
 
-def _read_routes(control: RobotControl) -> APIRouter:
-    router = APIRouter(tags=["read"])
+def _read_routes(app: FastAPI, control: RobotControl) -> None:
+    kw: dict[str, Any] = {"tags": ["read"]}
 
-    @router.get("/health", response_model=Health, responses={503: {"model": Health}})
+    @app.get("/health", response_model=Health, responses={503: {"model": Health}}, **kw)
     async def health(response: Response) -> Health:
         """Overall and per-stage health; 503 when something that matters is not ok."""
         snapshot = control.health()
         response.status_code = 200 if snapshot.ok else 503
         return snapshot
 
-    @router.get("/status", response_model=Status)
+    @app.get("/status", response_model=Status, **kw)
     async def status() -> Status:
         """What the robot is doing now."""
         return control.status()
 
-    @router.get("/controller", response_model=ControllerState)
+    @app.get("/controller", response_model=ControllerState, **kw)
     async def get_controller() -> ControllerState:
         """The active controller and the seven that can be chosen."""
         return ControllerState(active=control.controller())
 
-    @router.get("/params", response_model=Params)
+    @app.get("/params", response_model=Params, **kw)
     async def get_params() -> Params:
         """The tunable parameters in use."""
         return control.params()
-
-    return router
 
 
 def _check_region(region: Region, status: Status) -> None:
@@ -155,16 +154,16 @@ def _check_region(region: Region, status: Status) -> None:
         )
 
 
-def _learning_routes(control: RobotControl, guard: Any) -> APIRouter:
-    router = APIRouter(tags=["control"], dependencies=[guard], responses=_AUTH_ERRORS)
+def _learning_routes(app: FastAPI, control: RobotControl, guard: Any) -> None:
+    kw: dict[str, Any] = {"tags": ["control"], "dependencies": [guard], "responses": _GUARDED}
 
-    @router.put("/controller", response_model=ControllerState)
+    @app.put("/controller", response_model=ControllerState, **kw)
     async def put_controller(choice: ControllerChoice) -> ControllerState:
         """Switch to another controller; each keeps its own learned tables."""
         control.select_controller(choice.name)
         return ControllerState(active=choice.name)
 
-    @router.patch("/params", response_model=Params)
+    @app.patch("/params", response_model=Params, **kw)
     async def patch_params(patch: ParamsPatch) -> Params:
         """Change some parameters; the result is validated as a whole (e.g. T_min ≤ T_max)."""
         changes = patch.model_dump(exclude_unset=True)
@@ -176,13 +175,11 @@ def _learning_routes(control: RobotControl, guard: Any) -> APIRouter:
             ) from None
         return control.set_params(merged)
 
-    return router
 
+def _target_routes(app: FastAPI, control: RobotControl, settings: ApiSettings, guard: Any) -> None:
+    kw: dict[str, Any] = {"tags": ["control"], "dependencies": [guard], "responses": _GUARDED}
 
-def _target_routes(control: RobotControl, settings: ApiSettings, guard: Any) -> APIRouter:
-    router = APIRouter(tags=["control"], dependencies=[guard], responses=_AUTH_ERRORS)
-
-    @router.post("/template", response_model=TemplateAccepted, status_code=202)
+    @app.post("/template", response_model=TemplateAccepted, status_code=202, **kw)
     async def post_template(
         file: Annotated[bytes, File(description="PNG or JPEG image of the target")],
     ) -> TemplateAccepted:
@@ -199,38 +196,34 @@ def _target_routes(control: RobotControl, settings: ApiSettings, guard: Any) -> 
         control.set_template(image)
         return TemplateAccepted(format=kind, width_px=image.shape[1], height_px=image.shape[0])
 
-    @router.post("/template/lock", response_model=Region, status_code=202)
+    @app.post("/template/lock", response_model=Region, status_code=202, **kw)
     async def lock_template(region: Annotated[Region | None, Body()] = None) -> Region:
         """Take the template from the current frame: a region, or the centre by default."""
         if region is not None:
             _check_region(region, control.status())
         return control.lock_region(region)
 
-    return router
 
+def _motion_routes(app: FastAPI, control: RobotControl, guard: Any) -> None:
+    kw: dict[str, Any] = {"tags": ["control"], "dependencies": [guard], "responses": _GUARDED}
 
-def _motion_routes(control: RobotControl, guard: Any) -> APIRouter:
-    router = APIRouter(tags=["control"], dependencies=[guard], responses=_AUTH_ERRORS)
-
-    @router.post("/episode/end", response_model=Ack, status_code=202)
+    @app.post("/episode/end", response_model=Ack, status_code=202, **kw)
     async def end_episode() -> Ack:
         """End the running episode now (ν̄ is recomputed from its ethogram)."""
         control.end_episode()
         return Ack(intent="end_episode")
 
-    @router.post("/servos/centre", response_model=Ack, status_code=202)
+    @app.post("/servos/centre", response_model=Ack, status_code=202, **kw)
     async def centre_servos() -> Ack:
         """Move pan and tilt to the centre of their travel."""
         control.centre_servos()
         return Ack(intent="centre_servos")
 
-    @router.post("/servos/park", response_model=Ack, status_code=202)
+    @app.post("/servos/park", response_model=Ack, status_code=202, **kw)
     async def park_servos() -> Ack:
         """Park the servos and stop acting on targets until centred again."""
         control.park_servos()
         return Ack(intent="park_servos")
-
-    return router
 
 
 def _api_metrics(
@@ -281,33 +274,36 @@ async def _mjpeg_parts(
 
 
 def _view_routes(
+    app: FastAPI,
     control: RobotControl,
     settings: ApiSettings,
+    *,
     gate: StreamGate,
     counts: Counter[tuple[str, str, int]],
     failures: Counter[str],
-) -> APIRouter:
-    router = APIRouter(tags=["view"])
+) -> None:
+    kw: dict[str, Any] = {"tags": ["view"]}
     page = resources.files("alice.service").joinpath("view.html").read_text(encoding="utf-8")
 
-    @router.get("/metrics", response_class=Response)
+    @app.get("/metrics", response_class=Response, **kw)
     async def metrics() -> Response:
         """Prometheus text format: the robot's metrics and the API's own."""
         samples = [*control.metrics(), *_api_metrics(counts, failures, gate)]
         return Response(prometheus.render(samples), media_type=prometheus.CONTENT_TYPE)
 
-    @router.get("/view", response_class=HTMLResponse)
+    @app.get("/view", response_class=HTMLResponse, **kw)
     async def view() -> HTMLResponse:
         """A small live page: the annotated stream and the status."""
         return HTMLResponse(page)
 
-    @router.get(
+    @app.get(
         "/stream.mjpg",
         response_class=StreamingResponse,
         responses={
             200: {"content": {f"multipart/x-mixed-replace; boundary={MJPEG_BOUNDARY}": {}}},
             503: {"model": Problem, "description": "too many viewers"},
         },
+        **kw,
     )
     async def stream() -> StreamingResponse:
         """The annotated frames as an MJPEG stream (multipart/x-mixed-replace)."""
@@ -322,8 +318,6 @@ def _view_routes(
             media_type=f"multipart/x-mixed-replace; boundary={MJPEG_BOUNDARY}",
             headers={"Cache-Control": "no-store"},
         )
-
-    return router
 
 
 def create_app(
@@ -353,12 +347,14 @@ def create_app(
     app.add_middleware(RequestCounter, counts=counts)
     app.add_exception_handler(RequestValidationError, _validation_answer)
     app.add_exception_handler(ControlRejectedError, _rejected_answer)
-    app.include_router(_read_routes(control))
+    # Routes go straight on the app: FastAPI builds an included router's routes lazily, on
+    # the first request that reaches it, which stalled the event loop ~50 ms.
+    _read_routes(app, control)
     guard = _bearer_guard(token, failures)
-    app.include_router(_learning_routes(control, guard))
-    app.include_router(_target_routes(control, settings, guard))
-    app.include_router(_motion_routes(control, guard))
-    app.include_router(_view_routes(control, settings, gate, counts, failures))
+    _learning_routes(app, control, guard)
+    _target_routes(app, control, settings, guard)
+    _motion_routes(app, control, guard)
+    _view_routes(app, control, settings, gate=gate, counts=counts, failures=failures)
     return app
 
 
@@ -428,6 +424,9 @@ class UvicornApiServer(uvicorn.Server):
         sockets = sockets if sockets is not None else [self.bind()]
         self.bound_port = int(sockets[0].getsockname()[1])
         self._gate.closing = False
+        # Load anyio's asyncio backend now, at start-up: Starlette would import it on the
+        # first request, a ~40 ms stall of the event loop in the middle of tracking.
+        await anyio.sleep(0)
         log.info("control API on http://%s:%d (docs at /docs)", self.config.host, self.bound_port)
         await super().serve(sockets)
 
