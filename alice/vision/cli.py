@@ -42,7 +42,12 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         "'centre' takes the central 40×40",
     )
     p.add_argument("--save-template", type=Path, help="write the acquired template here")
-    p.add_argument("--method", choices=("ssd", "grey"), default="ssd", help="locator (ssd)")
+    p.add_argument(
+        "--method",
+        choices=("ssd", "zssd", "grey"),
+        default="ssd",
+        help="ssd (the paper's), zssd (zero-mean SSD: ignores brightness changes), grey (ssd)",
+    )
     p.add_argument("--decimate", type=int, default=4, help="decimation factor 1, 2, 4 or 8 (4)")
     p.add_argument("--search-radius", type=int, help="SSD: search near the last position first")
     p.add_argument("--csv", type=Path, help="write the per-frame CSV here ('-' for stdout)")
@@ -80,7 +85,12 @@ def check_args(args: argparse.Namespace) -> None:
 def make_locator(args: argparse.Namespace, template: Template) -> Locator:
     if args.method == "grey":
         return GreyLevelLocator(template, args.decimate)
-    return TemplateLocator(template, args.decimate, search_radius_px=args.search_radius)
+    return TemplateLocator(
+        template,
+        args.decimate,
+        search_radius_px=args.search_radius,
+        zero_mean=args.method == "zssd",
+    )
 
 
 @dataclass

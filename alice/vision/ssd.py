@@ -49,15 +49,29 @@ def resolve_method(method: SsdMethod, template_w_px: int, template_h_px: int) ->
 
 
 class SsdMatcher:
-    """A template prepared once (float kernel, Σ T², method) for many SSD surfaces."""
+    """A template prepared once (float kernel, Σ T², method) for many SSD surfaces.
 
-    def __init__(self, template: npt.NDArray[np.uint8], method: SsdMethod = SsdMethod.AUTO) -> None:
+    With ``zero_mean`` the surface is the zero-mean SSD, Σ ((I − Ī) − (T − T̄))² =
+    SSD − (Σ I − Σ T)² / n over each placement: a uniform brightness offset between the
+    template and the image costs nothing (one extra box sum per frame). The paper's method
+    is plain SSD (the default).
+    """
+
+    def __init__(
+        self,
+        template: npt.NDArray[np.uint8],
+        method: SsdMethod = SsdMethod.AUTO,
+        *,
+        zero_mean: bool = False,
+    ) -> None:
         self.template = np.ascontiguousarray(template)
         self.h_px, self.w_px = (int(n) for n in self.template.shape[:2])
         self.method = resolve_method(method, self.w_px, self.h_px)
+        self.zero_mean = zero_mean
         self._kernel = self.template.astype(np.float32)
         flat = self.template.ravel().astype(np.float64)
         self.sum_t2 = float(np.dot(flat, flat))
+        self.sum_t = float(flat.sum())
 
     def surface(self, image: npt.NDArray[np.uint8]) -> FloatImage:
         """SSD of the template at every valid placement in ``image`` (grey uint8).
@@ -67,25 +81,29 @@ class SsdMatcher:
         may dip just below 0 at a perfect match; where a distinct minimum is, is unaffected.
         """
         th, tw = self.h_px, self.w_px
-        if self.method == SsdMethod.SQDIFF:
-            return cast(FloatImage, cv2.matchTemplate(image, self.template, cv2.TM_SQDIFF))
         valid_h = image.shape[0] - th + 1
         valid_w = image.shape[1] - tw + 1
-        if self.method == SsdMethod.CCORR_BOX:
-            corr = cv2.matchTemplate(image, self.template, cv2.TM_CCORR)
+        if self.method == SsdMethod.SQDIFF:
+            ssd = cv2.matchTemplate(image, self.template, cv2.TM_SQDIFF)
         else:
-            full = cv2.filter2D(
-                image.astype(np.float32),
-                cv2.CV_32F,
-                self._kernel,
-                anchor=(0, 0),
-                borderType=cv2.BORDER_CONSTANT,
-            )
-            corr = full[:valid_h, :valid_w]
-        box = cv2.sqrBoxFilter(image, cv2.CV_32F, (tw, th), anchor=(0, 0), normalize=False)
-        return cast(
-            FloatImage, cv2.addWeighted(box[:valid_h, :valid_w], 1.0, corr, -2.0, self.sum_t2)
-        )
+            if self.method == SsdMethod.CCORR_BOX:
+                corr = cv2.matchTemplate(image, self.template, cv2.TM_CCORR)
+            else:
+                full = cv2.filter2D(
+                    image.astype(np.float32),
+                    cv2.CV_32F,
+                    self._kernel,
+                    anchor=(0, 0),
+                    borderType=cv2.BORDER_CONSTANT,
+                )
+                corr = full[:valid_h, :valid_w]
+            box = cv2.sqrBoxFilter(image, cv2.CV_32F, (tw, th), anchor=(0, 0), normalize=False)
+            ssd = cv2.addWeighted(box[:valid_h, :valid_w], 1.0, corr, -2.0, self.sum_t2)
+        if self.zero_mean:
+            sums = cv2.boxFilter(image, cv2.CV_32F, (tw, th), anchor=(0, 0), normalize=False)
+            excess = sums[:valid_h, :valid_w] - np.float32(self.sum_t)
+            ssd = cv2.scaleAdd(excess * excess, -1.0 / (tw * th), ssd)
+        return cast(FloatImage, ssd)
 
 
 def ssd_surface(

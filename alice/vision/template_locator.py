@@ -9,6 +9,9 @@ With ``search_radius_px`` set, a found target is first searched for within that 
 processed pixels of its last placement — only that part of the frame is converted to grey
 and decimated — and if the best match there is weak or on the window's edge, the whole
 frame is searched in the same call.
+
+``zero_mean`` switches to zero-mean SSD (see ``SsdMatcher``): not the paper's method, but
+immune to uniform brightness changes — the illumination drift the paper blames.
 """
 
 from __future__ import annotations
@@ -46,12 +49,13 @@ class TemplateLocator:
         method: SsdMethod = SsdMethod.AUTO,
         hysteresis: LostHysteresis | None = None,
         search_radius_px: int | None = None,
+        zero_mean: bool = False,
     ) -> None:
         self._factor = check_factor(factor)
         if search_radius_px is not None and search_radius_px < 1:
             raise ConfigError(f"search radius must be ≥ 1 processed pixel; got {search_radius_px}")
         processed = decimate(trim_to_factor(template, factor), factor)
-        self._matcher = SsdMatcher(processed, method)
+        self._matcher = SsdMatcher(processed, method, zero_mean=zero_mean)
         centred = processed.astype(np.float64) - processed.mean()
         self._energy = max(float(np.sum(centred * centred)), 1.0)
         self._hysteresis = hysteresis or LostHysteresis()

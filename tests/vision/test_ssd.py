@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from alice.vision.ssd import (
+    SsdMatcher,
     SsdMethod,
     parabola_offset,
     refined_minimum,
@@ -81,3 +82,27 @@ def test_minimum_on_the_edge_is_not_extrapolated() -> None:
     m = refined_minimum(bowl)
     assert m.u_px == 0.0
     assert m.v_px == pytest.approx(4.0, abs=1e-4)
+
+
+def brute_zssd(image: np.ndarray, template: np.ndarray) -> np.ndarray:
+    th, tw = template.shape
+    t = template.astype(np.float64) - template.mean()
+    out = np.empty((image.shape[0] - th + 1, image.shape[1] - tw + 1))
+    for v in range(out.shape[0]):
+        for u in range(out.shape[1]):
+            patch = image[v : v + th, u : u + tw].astype(np.float64)
+            out[v, u] = ((patch - patch.mean() - t) ** 2).sum()
+    return out
+
+
+@pytest.mark.parametrize("method", [SsdMethod.SQDIFF, SsdMethod.CCORR_BOX, SsdMethod.FILTER2D_BOX])
+def test_zero_mean_ssd_matches_brute_force_and_ignores_brightness(method: SsdMethod) -> None:
+    rng = np.random.default_rng(5)
+    image = rng.integers(0, 200, (40, 52), dtype=np.uint8)
+    template = image[9:19, 20:30].copy()
+    brighter = (image.astype(np.int64) + 40).astype(np.uint8)  # ≤ 239: no clipping
+    got = SsdMatcher(template, method, zero_mean=True).surface(brighter)
+    expected = brute_zssd(brighter, template)
+    assert np.abs(got - expected).max() <= 1e-5 * expected.max() + 2.0
+    assert got[9, 20] <= 2.0  # plain SSD there would be 100 · 40² = 160 000
+    assert SsdMatcher(template, method).surface(brighter)[9, 20] == pytest.approx(160_000, rel=1e-3)

@@ -151,3 +151,18 @@ def test_noise_and_blur_keep_the_error_within_half_a_pixel(
         ex, ey = expected_processed(cam, pose, target, 4)
         assert not found.lost
         assert abs(found.x_px - ex) <= 0.5 and abs(found.y_px - ey) <= 0.5
+
+
+def test_zero_mean_ssd_keeps_the_score_under_illumination_drift(
+    camera_factory,
+    template: Template,  # type: ignore[no-untyped-def]
+) -> None:
+    cam = camera_factory(drift_gain=0.15, drift_period_s=4.0)
+    plain = TemplateLocator(template, 2)
+    zero_mean = TemplateLocator(template, 2, zero_mean=True)
+    target = (30.25, -12.5)
+    frame = Frame(cam.render((0.0, 0.0), target, 1.0), 0, 1.0)  # gain 1.15 at t = T/4
+    a, b = plain.locate(frame), zero_mean.locate(frame)
+    ex, ey = expected_processed(cam, (0.0, 0.0), target, 2)
+    assert b.score > a.score + 0.2
+    assert abs(b.x_px - ex) <= 0.5 and abs(b.y_px - ey) <= 0.5
