@@ -42,6 +42,7 @@ class RunRecord:
     nu_bar_mean: float
     n_steps: int
     window_rms_px: FloatArray
+    n_classes_mean: float = 0.0  # indiscernibility classes per RF episode's ethogram
 
     def summary(self) -> dict[str, Any]:
         """The JSON/CSV row (everything but the window series)."""
@@ -73,6 +74,7 @@ def run_batch(specs: Sequence[RunSpec], progress: Progress | None = None) -> lis
             rms_euclid_px=out.rms_euclid_px,
             episodes=out.episodes,
             nu_bar_mean=out.nu_bar_mean,
+            n_classes_mean=float(np.mean(out.n_classes)) if out.n_classes else 0.0,
             n_steps=spec.scenario.n_steps,
             window_rms_px=out.window_rms_px,
         )

@@ -36,9 +36,10 @@ def cells_of(records: Sequence[RunRecord], metric: str = "rms_px") -> dict[Cell,
 
 
 def columns_in(records: Sequence[RunRecord]) -> list[str]:
-    present = {r.column for r in records}
+    """Table I columns in their order, then any others (sweep variants) as first run."""
+    present = list(dict.fromkeys(r.column for r in records))
     known = [c for c in COLUMN_NAMES if c in present]
-    return known + sorted(present - set(known))
+    return known + [c for c in present if c not in known]
 
 
 def algorithms_in(records: Sequence[RunRecord]) -> list[Algorithm]:

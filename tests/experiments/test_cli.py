@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 
 from alice.cli import main
+from alice.experiments.engine import RunRecord, run_specs
+from alice.experiments.table1 import RunSpec
 
 QUICK = ["--seeds", "2", "--columns", "1min", "--algorithms", "classical,rf_q_learning", "--quiet"]
 
@@ -93,11 +95,24 @@ def test_bad_seed_count_is_an_argument_error(
 
 
 def test_image_perception_is_dispatched_or_refused_clearly(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     args = ["table1", *QUICK, "--perception", "image", "--out", str(tmp_path)]
     if importlib.util.find_spec("alice.experiments.image_perception") is None:
         assert "image perception is not installed" in _user_error(capsys, *args)
-    else:
-        assert main(["experiment", *args]) == 0
-        assert (tmp_path / "results.json").exists()
+        return
+    # The seam only: the vision engineer's module gets our run specs and returns records.
+    # (Its rendering is tested in its own tests; here a stand-in keeps this fast.)
+    import alice.experiments.image_perception as image
+
+    handed: list[list[RunSpec]] = []
+
+    def stand_in(specs: list[RunSpec], jobs: int = 1, progress: object = None) -> list[RunRecord]:
+        handed.append(list(specs))
+        return run_specs(specs, jobs=1)
+
+    monkeypatch.setattr(image, "run_specs", stand_in)
+    assert main(["experiment", *args]) == 0
+    assert len(handed) == 1 and len(handed[0]) == 2 * 2
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert doc["config"]["perception"] == "image"
