@@ -31,11 +31,12 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import ValidationError
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from alice import __version__
 from alice.errors import ConfigError
 from alice.service import prometheus
-from alice.service.api_access import ApiToken, check_bind, resolve_token
+from alice.service.api_access import ApiToken, check_bind, is_loopback, resolve_token
 from alice.service.api_middleware import BodyLimit, RequestCounter
 from alice.service.api_models import (
     Ack,
@@ -61,6 +62,7 @@ from alice.service.template_upload import TemplateRejectedError, decode_template
 log = logging.getLogger(__name__)
 
 MJPEG_BOUNDARY = "frame"
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1", "[::1]")
 MULTIPART_OVERHEAD_BYTES = 64 * 1024
 _GUARDED: dict[int | str, dict[str, Any]] = {
     401: {"model": Problem, "description": "missing or wrong bearer token"},
@@ -344,6 +346,11 @@ def create_app(
         return template_limit if path == "/template" else settings.max_json_bytes
 
     app.add_middleware(BodyLimit, limit_for=limit_for)
+    if is_loopback(settings.host):
+        # A loopback server answers only loopback names: a web page that rebinds its own
+        # DNS name to 127.0.0.1 cannot read the robot's status or stream.
+        hosts = sorted({*LOOPBACK_NAMES, settings.host.strip().lower()})
+        app.add_middleware(TrustedHostMiddleware, allowed_hosts=hosts, www_redirect=False)
     app.add_middleware(RequestCounter, counts=counts)
     app.add_exception_handler(RequestValidationError, _validation_answer)
     app.add_exception_handler(ControlRejectedError, _rejected_answer)

@@ -607,3 +607,9 @@ def test_accepted_connections_have_tcp_nodelay(served: Served, api: httpx.Client
     for connection in connections:
         sock = connection.transport.get_extra_info("socket")  # type: ignore[union-attr]
         assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) == 1
+
+
+def test_a_loopback_server_refuses_foreign_host_names(api: httpx.Client) -> None:
+    # DNS rebinding: a page on evil.example resolving to 127.0.0.1 must not read the robot.
+    assert api.get("/status", headers={"Host": "evil.example"}).status_code == 400
+    assert api.get("/status", headers={"Host": "localhost:8080"}).status_code == 200
