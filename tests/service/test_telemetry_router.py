@@ -55,8 +55,8 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
     openssl("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
             "-CAcreateserial", "-out", "router.pem", "-days", "2", "-extfile", "ext.cnf",
             cwd=d)  # fmt: skip
-    (d / "credentials.txt").write_text("robot:robot-pw\noperator:operator-pw\n")
-    for user in ("robot", "operator"):
+    (d / "credentials.txt").write_text("alice2:alice2-pw\noperator:operator-pw\n")
+    for user in ("alice2", "operator"):
         (d / f"{user}.pw").write_text(f"{user}-pw\n")
     (d / "wrong.pw").write_text("guess\n")
     return d
@@ -88,12 +88,12 @@ def router(pki: Path) -> Iterator[Router]:
     session.close()
 
 
-def robot_settings(pki: Path, port: int, password: str = "robot.pw") -> TelemetrySettings:
+def robot_settings(pki: Path, port: int, password: str = "alice2.pw") -> TelemetrySettings:
     zenoh_settings = ZenohSettings(
         mode=ZenohMode.CLIENT,
         connect=[f"tls/localhost:{port}"],
         tls_root_ca_path=pki / "ca.pem",
-        username="robot",
+        username="alice2",
         password_file=pki / password,
         connect_timeout_ms=1000,
     )
