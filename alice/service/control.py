@@ -23,7 +23,7 @@ from typing import Literal, Protocol, get_args
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from alice.errors import AliceError
 
@@ -41,6 +41,7 @@ CONTROLLER_NAMES: tuple[str, ...] = get_args(ControllerName)
 Grid = Literal["deadband", "thirds"]
 NuBarVariant = Literal["literal", "objects", "inclusion"]
 LocatorMethod = Literal["ssd", "grey"]
+DECIMATION_FACTORS = (1, 2, 4, 8)
 
 
 class ControlRejectedError(AliceError):
@@ -57,16 +58,25 @@ class Params(BaseModel):
     model_config = ConfigDict(strict=True, extra="forbid", frozen=True)
 
     alpha: float = Field(0.1, ge=0.0, le=1.0, description="critic / Q step size α")
-    beta: float = Field(0.1, ge=0.0, le=1.0, description="actor preference step size β")
+    beta: float = Field(0.1, ge=0.0, le=10.0, description="actor preference step size β")
     gamma: float = Field(0.1, ge=0.0, le=1.0, description="discount γ")
     epsilon: float = Field(0.1, ge=0.0, le=1.0, description="exploration ε")
-    delta_px: int = Field(2, ge=0, le=60, description="S4 dead-band half-width δ (processed px)")
+    delta_px: float = Field(
+        2.0, ge=0.0, le=1000.0, description="S4 dead-band half-width δ (processed px)"
+    )
     grid: Grid = Field("deadband", description="state grid: dead-band or uniform thirds")
     nu_bar_variant: NuBarVariant = Field("literal", description="average rough coverage form")
     t_min_steps: int = Field(5000, ge=1, le=10_000_000, description="episode lower bound T_min")
     t_max_steps: int = Field(10000, ge=1, le=10_000_000, description="episode upper bound T_max")
-    decimation: int = Field(4, ge=1, le=16, description="block-averaging factor of the frames")
+    decimation: int = Field(4, description="block-averaging factor: 1, 2, 4 or 8")
     locator: LocatorMethod = Field("ssd", description="target locator: SSD or grey-level")
+
+    @field_validator("decimation")
+    @classmethod
+    def _decimation_factor(cls, value: int) -> int:
+        if value not in DECIMATION_FACTORS:
+            raise ValueError(f"decimation must be one of {DECIMATION_FACTORS}, found {value}")
+        return value
 
     @model_validator(mode="after")
     def _bounds_ordered(self) -> Params:

@@ -312,6 +312,8 @@ def test_unknown_controller_is_422_listing_the_seven(api: httpx.Client, robot: F
         ({"epsilon": -0.01}, "epsilon"),
         ({"decimation": 2.0}, "decimation"),  # strict: 2.0 is not an int
         ({"decimation": "4"}, "decimation"),
+        ({"decimation": 3}, "decimation"),  # not a block-averaging factor we support
+        ({"delta_px": -1}, "delta_px"),
         ({"t_max_steps": 0}, "t_max_steps"),
         ({"grid": "hexagons"}, "grid"),
         ({"locator": "sift"}, "locator"),
