@@ -38,7 +38,7 @@ from pydantic import ValidationError
 
 from alice.clock import Clock, MonotonicClock
 from alice.config import describe_validation_error
-from alice.errors import DeviceError
+from alice.errors import ConfigError, DeviceError
 from alice.service.control import JpegFrame
 from alice.service.telemetry_frames import (
     EncodedFrame,
@@ -231,6 +231,7 @@ class ZenohTelemetry:
         self._worker = None
         self._latest: JpegFrame | None = None
         self._reconnect_task: asyncio.Task[None] | None = None
+        self._closing = False
 
     @property
     def robot_id(self) -> str:
@@ -250,6 +251,7 @@ class ZenohTelemetry:
     async def __aexit__(
         self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
     ) -> None:
+        self._closing = True
         if self._reconnect_task is not None:
             self._reconnect_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -260,18 +262,29 @@ class ZenohTelemetry:
         await asyncio.to_thread(self._detach)
 
     async def _try_open(self) -> bool:
+        return await asyncio.to_thread(self._open_and_attach)
+
+    def _open_and_attach(self) -> bool:
+        """Open and declare everything (on a thread: opening blocks up to the timeout).
+
+        If the sink is closed meanwhile (``__aexit__`` cancelled the wait), the late session
+        is closed here instead of leaking.
+        """
         try:
-            session = await asyncio.to_thread(open_session, self._settings.zenoh)
+            session = open_session(self._settings.zenoh)
         except DeviceError as exc:
             self._session_error = str(exc)
             log.warning("telemetry: %s; will retry", exc)
+            return False
+        if self._closing:
+            session.close()
             return False
         try:
             self._attach(session)
         except Exception as exc:  # zenoh.ZError: the session broke while declaring
             self._session_error = f"declaring publishers failed: {exc}"
             log.warning("telemetry: %s; will retry", self._session_error)
-            await asyncio.to_thread(session.close)
+            session.close()
             return False
         return True
 
@@ -279,9 +292,13 @@ class ZenohTelemetry:
         delay_s = self._settings.reconnect_min_s
         while True:
             await asyncio.sleep(delay_s)
-            if await self._try_open():
-                log.info("telemetry: Zenoh session open after retrying")
-                return
+            try:
+                if await self._try_open():
+                    log.info("telemetry: Zenoh session open after retrying")
+                    return
+            except ConfigError as exc:  # e.g. the password file vanished since start
+                self._session_error = str(exc)
+                log.error("telemetry: %s; will retry", exc)
             delay_s = min(2 * delay_s, self._settings.reconnect_max_s)
 
     def _attach(self, session: Any) -> None:
