@@ -61,8 +61,9 @@ async def test_a_stalled_camera_is_detected_and_reopened(
     opener = scripted_opener([stalls, healthy])
     cam = OpenCvCamera("0", OpenCvCameraSettings(**FAST), opener=opener)
     async with cam:
-        await collect(cam, 3)
-        # the 4th frame only comes from the second capture, after the stall is noticed
+        await cam.wait_frame(0, timeout_ms=3000.0)
+        # the first capture gives frames 1–3 then hangs in read(): frame 4 can only come
+        # from the second capture, opened after the stall is noticed
         frame = await cam.wait_frame(3, timeout_ms=3000.0)
         health = cam.health()
     assert frame.image[0, 0, 0] >= 100  # from the healthy capture
