@@ -179,6 +179,35 @@ CLAIMS: tuple[Claim, ...] = (
         "noise: classical is worst (3.95 px); every learner beats it",
         tuple(_lt((a, "noise"), (A.CLASSICAL, "noise")) for a in LEARNERS),
     ),
+    # The same rankings among the six learners only (the paper's text ranks learners
+    # against each other as well as against classical tracking).
+    Claim(
+        "1min-ac-sarsa-lowest-learners",
+        "1 min, among learners: actor-critic and sarsa are lowest",
+        _best((A.ACTOR_CRITIC, "1min"), [a for a in LEARNERS if a is not A.SARSA])
+        + _best((A.SARSA, "1min"), [a for a in LEARNERS if a is not A.ACTOR_CRITIC]),
+    ),
+    Claim(
+        "5min-rfq-best-learners",
+        "5 min, among learners: RF Q-learning is lowest",
+        _best((A.RF_Q_LEARNING, "5min"), LEARNERS),
+    ),
+    Claim(
+        "speed-ac-best-learners",
+        "speed (10,10), among learners: actor-critic is lowest",
+        _best((A.ACTOR_CRITIC, "speed"), LEARNERS),
+    ),
+    Claim(
+        "random-rfq-ac-best-learners",
+        "random, among learners: RF Q-learning and actor-critic are lowest",
+        _best((A.RF_Q_LEARNING, "random"), [a for a in LEARNERS if a is not A.ACTOR_CRITIC])
+        + _best((A.ACTOR_CRITIC, "random"), [a for a in LEARNERS if a is not A.RF_Q_LEARNING]),
+    ),
+    Claim(
+        "noise-ac-best-learners",
+        "noise, among learners: actor-critic is lowest",
+        _best((A.ACTOR_CRITIC, "noise"), LEARNERS),
+    ),
     Claim(
         "noise-q-beats-sarsa",
         "noise: Q-learning beats sarsa and RF Q-learning beats RF sarsa",

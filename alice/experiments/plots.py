@@ -44,7 +44,15 @@ def error_over_time(
             k = max(1, min(smooth, mean.size))
             smoothed = np.convolve(mean, np.ones(k) / k, mode="valid")
             t_s = (np.arange(smoothed.size) + k) * window_s
-            ax.plot(t_s, smoothed, label=algorithm.canonical, linewidth=1.2)
+            rf = algorithm.rough_feedback
+            ax.plot(
+                t_s,
+                smoothed,
+                label=algorithm.canonical,
+                color=f"C{int(algorithm.base)}",  # an RF variant: its base's colour, dashed
+                linestyle="--" if rf else "-",
+                linewidth=1.6 if rf else 1.1,
+            )
         ax.set_xlabel("time (s)")
         ax.set_ylabel(f"RMS error, px ({smooth} s moving mean of 1 s windows)")
         ax.set_title(f"Tracking error over time — {column} (mean over seeds)")

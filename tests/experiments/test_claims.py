@@ -83,5 +83,5 @@ def test_claims_whose_cells_were_not_run_are_skipped() -> None:
 
 
 def test_every_spec_claim_is_listed() -> None:
-    assert len(CLAIMS) == 17
+    assert len(CLAIMS) == 17 + 5  # SPEC §6's claims, and five rankings among learners only
     assert len({c.key for c in CLAIMS}) == len(CLAIMS)
