@@ -22,7 +22,7 @@ import serial_asyncio_fast
 from alice.clock import Clock, MonotonicClock
 from alice.errors import DeviceError
 from alice.latest import Latest, Stamped
-from alice.servo.codec import FrameDecoder, Malformed, encode, parse
+from alice.servo.codec import DecoderCounters, FrameDecoder, Malformed, encode, parse
 from alice.servo.protocol import (
     PROTOCOL_VERSION,
     Channel,
@@ -149,6 +149,11 @@ class SerialLink:
 
     def status(self) -> Stamped[Status] | None:
         return self._status.peek()
+
+    @property
+    def decoder_counters(self) -> DecoderCounters:
+        """What the host's receive decoder threw away on the current port."""
+        return self._decoder.counters
 
     def send_cycle(self, pulse_us: Pulses, host_cycle: int) -> bool:
         if not self._ready:

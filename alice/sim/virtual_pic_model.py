@@ -70,6 +70,7 @@ class PicSnapshot:
     seq_gaps: int
     frames_applied: int
     resets: int
+    limits: tuple[tuple[int, int, int, int], ...]  # (min, max, park, max_slew) µs per channel
 
 
 class PicModel:
@@ -257,4 +258,8 @@ class PicModel:
             seq_gaps=self.seq_gaps,
             frames_applied=self.frames_applied,
             resets=self.resets,
+            limits=tuple(
+                (ch.min_pulse_us, ch.max_pulse_us, ch.park_pulse_us, ch.max_slew_us)
+                for ch in self.channels
+            ),
         )

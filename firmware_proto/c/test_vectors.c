@@ -204,10 +204,71 @@ static int run_file(const char *path)
     return count;
 }
 
+static uint32_t lcg_state = 12345u;
+
+static uint8_t lcg(void)
+{
+    lcg_state = lcg_state * 1103515245u + 12345u;
+    return (uint8_t)(lcg_state >> 16);
+}
+
+/* Random frames (any TYPE, LEN 0..32), SOF-free noise between them, every fifth frame
+ * with one bit flipped; fed byte by byte, exactly the intact frames must come out. */
+static void stream_self_test(int rounds)
+{
+    static uint8_t sent[ALICE_MAX_FRAME];
+    alice_decoder_t dec;
+    alice_frame_t got;
+    int r, want = 0, seen = 0, mismatched = 0;
+    uint8_t expect_seq = 0, expect_len = 0;
+    alice_decoder_init(&dec);
+    for (r = 0; r < rounds; ++r) {
+        uint8_t len = (uint8_t)(lcg() % (ALICE_MAX_PAYLOAD + 1u)), k, noise = lcg() % 8u;
+        uint16_t crc;
+        int corrupt = (r % 5 == 4);
+        for (k = 0; k < noise; ++k) {
+            uint8_t b = lcg();
+            alice_decoder_push(&dec, b == ALICE_SOF ? 0 : b);
+            while (alice_decoder_next(&dec, &got)) mismatched++; /* noise alone: no frame */
+        }
+        sent[0] = ALICE_SOF;
+        sent[1] = len;
+        sent[2] = (uint8_t)r;
+        sent[3] = lcg();
+        for (k = 0; k < len; ++k) sent[4 + k] = lcg();
+        crc = alice_crc16(&sent[1], (size_t)len + 3u);
+        sent[4 + len] = (uint8_t)(crc & 0xFFu);
+        sent[5 + len] = (uint8_t)(crc >> 8);
+        if (corrupt) sent[1 + lcg() % (len + 5u)] ^= (uint8_t)(1u << (lcg() % 8u));
+        else want++;
+        expect_seq = (uint8_t)r;
+        expect_len = len;
+        for (k = 0; k < len + ALICE_OVERHEAD; ++k) {
+            alice_decoder_push(&dec, sent[k]);
+            while (alice_decoder_next(&dec, &got)) {
+                seen++;
+                if (corrupt || got.seq != expect_seq || got.len != expect_len ||
+                    memcmp(got.payload, &sent[4], got.len) != 0) {
+                    mismatched++;
+                }
+            }
+        }
+        /* a corrupted LEN can leave a candidate waiting: flush it with SOF-free filler */
+        for (k = 0; corrupt && k < ALICE_MAX_FRAME; ++k) {
+            alice_decoder_push(&dec, 0);
+            while (alice_decoder_next(&dec, &got)) mismatched++;
+        }
+    }
+    printf("stream self-test: %d frames sent intact, %d decoded, %d wrong\n", want, seen,
+           mismatched);
+    if (seen != want || mismatched != 0) fail("stream self-test", "frames lost or invented");
+}
+
 int main(int argc, char **argv)
 {
     int i, total = 0;
     if (alice_crc16((const uint8_t *)"123456789", 9) != 0x29B1u) fail("crc", "check value");
+    stream_self_test(20000);
     for (i = 1; i < argc; ++i) total += run_file(argv[i]);
     printf("%d vectors, %d failures\n", total, failures);
     return (total > 0 && failures == 0) ? 0 : 1;

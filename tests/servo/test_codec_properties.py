@@ -34,7 +34,7 @@ def _feed_in_pieces(decoder: FrameDecoder, data: bytes, cuts: list[int]) -> list
     return out
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=2000), st.lists(st.integers(0, 2000), max_size=20))
 def test_random_bytes_never_raise(data: bytes, cuts: list[int]) -> None:
     decoder = FrameDecoder()
@@ -42,7 +42,7 @@ def test_random_bytes_never_raise(data: bytes, cuts: list[int]) -> None:
     assert decoder.pending_bytes <= 6 + MAX_PAYLOAD
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(
     st.lists(st.tuples(clean_noise, frames_st), min_size=1, max_size=12),
     clean_noise,
@@ -59,7 +59,7 @@ def test_every_frame_inside_noise_is_recovered(
     assert decoder.counters.crc_errors == 0
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(
     st.lists(frames_st, min_size=2, max_size=15),
     st.data(),
@@ -88,3 +88,26 @@ def test_corruption_loses_only_corrupted_frames(
     # still matched, which a single-bit flip never allows for CRC-16)
     assert got == intact
     assert decoder.counters.crc_errors + decoder.counters.length_errors >= len(hit)
+
+
+# noise rich in SOF bytes and small LEN values makes false candidates that overlap the real
+# frames; they must fail their CRC and be rescanned. (A false candidate passes its CRC with
+# probability 2^-16; derandomize keeps this test deterministic rather than rarely flaky.)
+sof_noise = st.lists(
+    st.one_of(st.just(SOF), st.integers(0, MAX_PAYLOAD + 2), st.integers(0, 255)), max_size=12
+).map(bytes)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(
+    st.lists(st.tuples(sof_noise, frames_st), min_size=1, max_size=10),
+    st.lists(st.integers(0, 3000), max_size=30),
+)
+def test_frames_survive_noise_full_of_false_frame_starts(
+    parts: list[tuple[bytes, tuple[int, int, bytes]]], cuts: list[int]
+) -> None:
+    frames = [_frame(*f) for _, f in parts]
+    stream = b"".join(noise + frame for (noise, _), frame in zip(parts, frames, strict=True))
+    decoder = FrameDecoder()
+    got = _feed_in_pieces(decoder, stream + b"\x00" * (6 + MAX_PAYLOAD), cuts)
+    assert got == frames

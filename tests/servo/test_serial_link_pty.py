@@ -61,8 +61,9 @@ async def _hold(sched: ServoScheduler, channel: Channel, pulse_us: float, for_s:
 
 
 async def test_commands_reach_the_virtual_servos(pic: VirtualPic, link: SerialLink) -> None:
-    limits = pic._model.channels[PAN]  # the session sent the configured limits
-    assert (limits.min_pulse_us, limits.max_pulse_us, limits.max_slew_us) == (600, 2400, 100)
+    # the session sent the configured limits: (min, max, park, max_slew) of pan and tilt
+    assert pic.snapshot().limits[PAN] == (600, 2400, 1500, 100)
+    assert pic.snapshot().limits[TILT] == (900, 2100, 1500, 100)
     assert pic.snapshot().fault == FaultCode.NONE  # the boot RESET was cleared
     sched, task = _scheduler(link)
     try:
@@ -124,7 +125,7 @@ async def test_one_percent_byte_corruption_never_applies_a_wrong_command(
     applied = pic.applied_targets()
     snap = pic.snapshot()
     assert snap.crc_errors > 0, "the corruption did not happen"
-    assert link._decoder.counters.crc_errors > 0
+    assert link.decoder_counters.crc_errors > 0
     wrong = [t for t in applied if t not in sent]
     assert wrong == []
     assert 0 < snap.frames_applied < sched.stats.frames_sent  # some lost, most applied
@@ -138,7 +139,7 @@ async def test_pic_reset_mid_run_resends_limits_and_resumes(
         await _hold(sched, PAN, 1700, 0.3)
         pic.reset()
         await _until(lambda: link.session == 2, 2.0, "a new session after the reset")
-        assert pic._model.channels[PAN].max_slew_us == 100  # configured limits again
+        assert pic.snapshot().limits[PAN] == (600, 2400, 1500, 100)  # configured again
         await _hold(sched, PAN, 1900, 0.5)
         assert pic.positions_us()[PAN] == 1900.0
         assert pic.snapshot().resets == 1 and pic.snapshot().fault == FaultCode.NONE
