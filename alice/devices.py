@@ -10,7 +10,9 @@ alice knows which is which.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import logging
 import math
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
@@ -30,6 +32,8 @@ from alice.vision.camera import Camera
 from alice.vision.opencv_camera import OpenCvCamera
 
 MOVE_PERIOD_S = 0.050  # SPEC §6: the target moves every 50 ms
+LINK_CLOSE_TIMEOUT_S = 1.0
+log = logging.getLogger(__name__)
 PoseFn = Callable[[], tuple[float, float]]
 
 
@@ -108,6 +112,19 @@ def _reported_positions(
     return positions
 
 
+async def _close_link(link: SerialLink) -> None:
+    """Close the link without hanging the shutdown.
+
+    On Python 3.11 ``asyncio.wait_for`` can swallow a cancellation that arrives as its
+    awaitable completes, so the link task may survive ``aclose``'s single cancel and
+    ``aclose`` then waits forever. A time limit makes ``aclose`` cancel it again.
+    """
+    try:
+        await asyncio.wait_for(link.aclose(), LINK_CLOSE_TIMEOUT_S)
+    except TimeoutError:
+        log.warning("the PIC link did not stop within %.1f s; leaving it", LINK_CLOSE_TIMEOUT_S)
+
+
 @contextlib.asynccontextmanager
 async def open_devices(
     settings: AliceSettings, clock: Clock | None = None
@@ -123,7 +140,9 @@ async def open_devices(
             )
             servo = servo.model_copy(update={"device": pic.start()})
             stack.callback(pic.stop)
-        link = await stack.enter_async_context(SerialLink(servo, clock))
+        link = SerialLink(servo, clock)
+        await link.start()
+        stack.push_async_callback(_close_link, link)
         camera: Camera
         if settings.devices.camera == "sim":
             positions = pic.positions_us if pic is not None else _reported_positions(link, settings)

@@ -41,6 +41,7 @@ from alice.service.api_access import resolve_token
 from alice.service.controller_bank import ControllerBank, FinishedEpisode
 from alice.service.coverage import CoverageOutcome, CoverageUpdater, ProcessCoveragePool
 from alice.service.notify import SystemdNotifier, WatchdogPinger, watchdog_interval_s
+from alice.service.pose_history import PoseHistory
 from alice.service.robot import LoopState, Robot, RobotParts, percentile
 from alice.service.settings import AliceSettings
 from alice.service.store import LoadStatus, NpzTableStore
@@ -103,6 +104,8 @@ class TaskGraph:
         self.targets: Latest[Target] = Latest(self.clock)
         self.loop_state = LoopState()
         self.timing = _Timing()
+        self.poses = PoseHistory()
+        self._pose_seq = 0
         self.bank = ControllerBank(settings.learning, settings.loop.seed, settings.loop.controller)
         self.target = TargetStage(settings.vision)
         self.store = NpzTableStore(settings.store.directory)
@@ -285,7 +288,7 @@ class TaskGraph:
         frame_age_s = self.clock.now_s() - target.t_s
         if frame_age_s > self.settings.loop.max_target_age_ms / 1e3:
             return  # old news: the scheduler holds once the last setpoint goes stale
-        if state.paused or target.lost:
+        if state.paused or target.lost or self.clock.now_s() < state.hold_until_s:
             self._publish_state(target, frame_age_s)
             return
         t0 = time.perf_counter()
@@ -297,24 +300,35 @@ class TaskGraph:
         self._publish_state(target, frame_age_s)
 
     def _command(self, move: tuple[int, int], target: Target) -> None:
-        """Add the move to the setpoints (servo steps) and post them, stamped at capture."""
+        """Post pose-at-capture + move (servo steps) as setpoints, stamped at capture."""
         frame_w_px = self.loop_state.frame_size_px[0] if self.loop_state.frame_size_px else 0
         factor = frame_w_px / target.width_px if frame_w_px else self.target.decimation
         scale = factor / self.settings.loop.full_px_per_servo_step
-        if self.loop_state.setpoint_steps is None:
-            pan0, tilt0 = self.robot.servo_steps()
-            self.loop_state.setpoint_steps = (float(pan0 or 0), float(tilt0 or 0))
-        pan, tilt = self.loop_state.setpoint_steps
-        pan = min(max(pan + move[0] * scale, self._pan_range[0]), self._pan_range[1])
-        tilt = min(max(tilt + move[1] * scale, self._tilt_range[0]), self._tilt_range[1])
+        base = self.poses.at(target.t_s) or self.loop_state.setpoint_steps or (0.0, 0.0)
+        pan = min(max(base[0] + move[0] * scale, self._pan_range[0]), self._pan_range[1])
+        tilt = min(max(base[1] + move[1] * scale, self._tilt_range[0]), self._tilt_range[1])
         self.loop_state.setpoint_steps = (pan, tilt)
         self.scheduler.set_target_steps(Channel.PAN, pan, target.t_s)
         self.scheduler.set_target_steps(Channel.TILT, tilt, target.t_s)
         self.timing.command_capture_t_s = target.t_s
 
+    def _record_pose(self) -> None:
+        status = self.devices.link.status()
+        if status is None or status.seq == self._pose_seq:
+            return
+        self._pose_seq = status.seq
+        limits = self.settings.servo.limits
+        pulses = status.value.pulse_us
+        self.poses.add(
+            status.t_s,
+            us_to_steps(limits.pan, pulses[Channel.PAN]),
+            us_to_steps(limits.tilt, pulses[Channel.TILT]),
+        )
+
     def _on_cycle(self, report: CycleReport) -> None:
         now_s = report.deadline_s + report.lateness_s
         self.pinger.tick(now_s, report.kept_deadline)
+        self._record_pose()
         self.timing.lateness_ms = report.lateness_s * 1e3
         captured = self.timing.command_capture_t_s
         if report.sent and captured is not None:

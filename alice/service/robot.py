@@ -42,6 +42,8 @@ from alice.servo.serial_link import SerialLink
 from alice.vision.camera import Camera, CameraState
 from alice.vision.preprocess import DECIMATION_FACTORS
 
+CENTRE_SETTLE_S = 1.0
+
 
 @dataclass(slots=True)
 class LoopState:
@@ -54,7 +56,8 @@ class LoopState:
     target_lost: bool = True
     target_t_s: float | None = None
     paused: bool = False  # parked: no setpoints until centred again
-    setpoint_steps: tuple[float, float] | None = None  # pan, tilt; None = from the PIC
+    setpoint_steps: tuple[float, float] | None = None  # pan, tilt last commanded
+    hold_until_s: float = 0.0  # after "centre": let the servos get there before acting
     episodes_finished: int = 0
     frames_located: int = 0
     frame_to_command_ms: deque[float] = field(default_factory=lambda: deque(maxlen=3000))
@@ -293,7 +296,7 @@ class Robot:
 
     def centre_servos(self) -> None:
         self.parts.loop.paused = False
-        self.parts.loop.setpoint_steps = (0.0, 0.0)
+        self.parts.loop.hold_until_s = self.parts.clock.now_s() + CENTRE_SETTLE_S
         self.parts.scheduler.go_to(ParkMode.CENTRE)
 
     def park_servos(self) -> None:
