@@ -264,7 +264,7 @@ def _timing_panel(view: MonitorView) -> Panel:
     rows = [
         ("lateness now", _num(t.cycle_lateness_ms if t else None, ".2f", " ms")),
         (
-            f"lateness p50/max {len(late)}",
+            f"lateness p50/max ({len(late)})",
             f"{_num(statistics.median(late) if late else None, '.2f')} / "
             f"{_num(max(late, default=None), '.2f')} ms",
         ),
@@ -301,7 +301,7 @@ def _health_panel(h: HealthRecord | None) -> Panel:
     for name in ("part", "ok", "age", "detail"):
         table.add_column(name)
     for name, c in sorted(h.components.items()):
-        counters = "  ".join(f"{k}={v:g}" for k, v in sorted(c.counters.items()))
+        counters = "  ".join(f"{k}={v:.4g}" for k, v in sorted(c.counters.items()))
         detail = "  ".join(x for x in (c.detail, counters) if x)
         ok = Text("ok", "green") if c.ok else Text("FAULT", "bold red")
         table.add_row(name, ok, _num(c.age_s, ".2f", " s"), detail)

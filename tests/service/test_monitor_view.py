@@ -170,7 +170,7 @@ def test_dashboard_shows_hand_computed_figures() -> None:
     assert re.search(r"max \|e\| last 100\s+10\.00 px", text)
     # 101 lateness samples (the lost step has one too): 51 × 0.5 ms and 50 × 2.0 ms, so the
     # median (the 51st sorted value) is 0.5 and the max 2.0
-    assert re.search(r"lateness p50/max 101\s+0\.50 / 2\.00 ms", text)
+    assert re.search(r"lateness p50/max \(101\)\s+0\.50 / 2\.00 ms", text)
     assert "actor_critic" in text and "LOST" in text and "S4" in text
     assert re.search(r"α_eff\s+0\.0975", text) and re.search(r"ν̄\s+0\.0250", text)
     # episodes newest first, only the last eight: 9 … 2
