@@ -1,8 +1,8 @@
 """``VirtualPic``: the simulated PIC behind a real pseudo-terminal.
 
-It runs ``PicModel`` in its own thread (``select`` on the pty master, a 2 ms tick), so the
-host opens the pty like a real serial port — by the stable symlink path this class keeps
-pointing at the current pty. Fault injection: drop, corrupt or delay replies, corrupt
+It runs ``PicModel`` in its own thread (``select`` on the pty master until the next refresh,
+watchdog deadline or delayed reply is due), so the host opens the pty like a real serial
+port — by the stable symlink path this class keeps pointing at the current pty. Fault injection: drop, corrupt or delay replies, corrupt
 received bytes, reset the PIC mid-run, and unplug (close the pty, remove the symlink, and
 after a while open a new pty behind the same symlink so the host can reconnect).
 Every public method is thread-safe.
@@ -28,7 +28,7 @@ from alice.errors import DeviceError
 from alice.servo.protocol import Pulses
 from alice.sim.virtual_pic_model import PicModel, PicSnapshot
 
-TICK_S = 0.002
+MAX_SLEEP_S = 0.050
 
 
 @dataclass(slots=True)
@@ -222,11 +222,20 @@ class VirtualPic:
         for frame in due:
             self._write(frame)
 
+    def _timeout_s(self) -> float:
+        """Sleep until the next thing due: a refresh, the watchdog, a delayed reply, a replug."""
+        with self._lock:
+            due_s = self._model.next_event_s()
+        due_s = min([due_s] + [at_s for at_s, _ in self._delayed])
+        if self._replug_at_s is not None:
+            due_s = min(due_s, self._replug_at_s)
+        return min(max(due_s - time.monotonic(), 0.0), MAX_SLEEP_S)
+
     def _loop(self) -> None:
         while not self._stop.is_set():
             current = self._pty
             fds = [self._wake_r] if current is None else [self._wake_r, current.master]
-            readable, _, _ = select.select(fds, [], [], TICK_S)
+            readable, _, _ = select.select(fds, [], [], self._timeout_s())
             now_s = time.monotonic()
             if self._wake_r in readable:
                 os.read(self._wake_r, 4096)

@@ -125,6 +125,13 @@ class PicModel:
             done += 1
         return out
 
+    def next_event_s(self) -> float:
+        """When ``advance`` next has something to do (a refresh or the watchdog)."""
+        due_s = self.next_refresh_s
+        if self.watchdog == WatchdogState.ARMED:
+            due_s = min(due_s, self.last_valid_rx_s + self.watchdog_ms / 1e3 + 1e-4)
+        return due_s
+
     def _refresh(self) -> None:
         servo_step_us = self.servo_speed_us_per_s * REFRESH_S
         for ch in self.channels:

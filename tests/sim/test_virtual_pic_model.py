@@ -196,3 +196,15 @@ def test_reset_mid_run_holds_the_measured_position() -> None:
     assert snap.positions_us[0] == 2000.0 and snap.targets_us[0] == 2000.0  # no jump
     assert host.model.channels[0].max_slew_us == 10  # default limits are back
     assert snap.resets == 1
+
+
+def test_next_event_is_the_refresh_or_the_watchdog_deadline() -> None:
+    model = PicModel(0.0)
+    assert model.next_event_s() == 0.020  # disarmed: only the refresh
+    model.receive(encode(SetWatchdog(30), 1), 0.0)  # arms it, times out 30 ms after t = 0
+    assert model.next_event_s() == 0.020
+    model.advance(0.021)  # refresh done, the next one is due at 0.040
+    assert abs(model.next_event_s() - 0.0301) < 1e-9  # the watchdog comes first (+0.1 ms)
+    model.advance(0.0301)
+    assert model.snapshot().watchdog == WatchdogState.TRIPPED
+    assert abs(model.next_event_s() - 0.040) < 1e-9
