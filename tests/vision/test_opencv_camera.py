@@ -180,3 +180,20 @@ async def test_a_format_mismatch_is_visible_in_health(tmp_path: Path) -> None:
     async with OpenCvCamera(str(video), settings) as cam:
         with pytest.raises(DeviceError, match="gives 320×240 frames"):
             await cam.wait_frame(0, timeout_ms=300.0)
+
+
+async def test_a_frame_older_than_max_age_is_not_handed_out(
+    fake_capture,
+    scripted_opener,
+    frames_factory,  # type: ignore[no-untyped-def]
+) -> None:
+    opener = scripted_opener([fake_capture(frames_factory(2), after="stall")])
+    settings = OpenCvCameraSettings(stale_after_ms=5000.0)
+    async with OpenCvCamera("0", settings, opener=opener) as cam:
+        newest = await cam.wait_frame(1, timeout_ms=3000.0)  # the second and last frame
+        await asyncio.sleep(0.15)
+        assert cam.read() is newest  # still the newest frame…
+        with pytest.raises(DeviceError, match="younger than 50 ms"):
+            await cam.wait_frame(0, max_age_ms=50.0, timeout_ms=100.0)  # …but too old
+        again = await cam.wait_frame(0, max_age_ms=5000.0, timeout_ms=100.0)
+    assert again is newest
