@@ -67,8 +67,9 @@ def test_video_written_by_videowriter_is_tracked_by_the_command(
     assert float(rows[1]["t_s"]) == pytest.approx(1 / 30.0, abs=1e-4)
 
 
+@pytest.mark.parametrize("method", ["ssd", "zssd"])
 def test_image_folder_at_full_resolution(
-    tmp_path: Path, sim_camera: SimCamera, template_file: Path
+    tmp_path: Path, sim_camera: SimCamera, template_file: Path, method: str
 ) -> None:
     n = 6
     folder = tmp_path / "frames"
@@ -77,6 +78,7 @@ def test_image_folder_at_full_resolution(
         cv2.imwrite(str(folder / f"{i:04d}.png"), sim_camera.render((0.0, 0.0), t, 0.0))
     out = tmp_path / "track.csv"
     args = [str(folder), "--template", str(template_file), "--decimate", "1", "--csv", str(out)]
+    args += ["--method", method]
     assert main(["track", *args]) == 0
     _, rows = read_rows(out)
     got = np.array([(float(r["x_px"]), float(r["y_px"])) for r in rows])
