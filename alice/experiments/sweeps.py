@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from alice.experiments.engine import RunRecord
-from alice.experiments.plots import table_bars
+from alice.experiments.plots import error_over_time, table_bars
 from alice.experiments.report import algorithms_in, cell_rows, cells_of, columns_in, mean_sd
 from alice.experiments.table1 import COLUMNS, RunSpec
 from alice.learning.params import Algorithm, LearningParams
@@ -42,7 +42,7 @@ class Sweep:
     title: str
     algorithms: tuple[Algorithm, ...]
     variants: Callable[[], list[Variant]]
-    note: str = ""
+    time_plots: bool = False  # also plot error over time per variant (learning curves)
 
     def plan(self, seeds: Sequence[int], params: LearningParams) -> list[RunSpec]:
         specs = []
@@ -121,7 +121,7 @@ SWEEPS: dict[str, Sweep] = {
         Sweep("nu_variant", "ν̄ literal / objects / inclusion (RF variants)", RF, _nu_variant),
         Sweep("t_min", "Episode T_min (RF variants)", RF, _t_min),
         Sweep("diamond", "Diamond trajectory against the circle", ALL, _diamond),
-        Sweep("long", "Long runs on the (6,6) circle: 15 min, 1 h, 2 h", ALL, _long),
+        Sweep("long", "Long runs on the (6,6) circle: 15 min, 1 h, 2 h", ALL, _long, True),
     )
 }
 
@@ -169,8 +169,10 @@ def write_sweep(out_dir: Path, study: Sweep, records: Sequence[RunRecord], wall_
         writer.writeheader()
         writer.writerows(runs)
     table_bars(records, out_dir / f"{study.name}.png", title=study.title)
+    text = sweep_markdown(study, records, wall_s) + f"\n![{study.name}]({study.name}.png)\n"
+    if study.time_plots:
+        for plot in error_over_time(records, out_dir, smooth=60):
+            text += f"\n![error over time]({plot.name})\n"
     path = out_dir / "report.md"
-    path.write_text(
-        sweep_markdown(study, records, wall_s) + f"\n![{study.name}]({study.name}.png)\n"
-    )
+    path.write_text(text)
     return path
