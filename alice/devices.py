@@ -48,18 +48,20 @@ class Devices:
 
 
 def target_path(sim: SimSettings, n_moves: int) -> npt.NDArray[np.float64]:
-    """The target's positions (servo steps, x right / y up) for ``n_moves`` moves, shifted
-    so it starts at (0, 0): the camera starts centred on the target (SPEC §6)."""
+    """The target's positions (servo steps, x right / y up) for ``n_moves`` moves, starting
+    at (0, 0): the camera starts centred on the target (SPEC §6).
+
+    Circle and diamond are turned half a turn about their start (still clockwise), so they
+    run to the right of it, in front of open sky rather than the tower left of the centre.
+    """
     if sim.trajectory == "still":
         return np.zeros((1, 2))
-    if sim.trajectory == "circle":
-        path = circle_path(n_moves, sim.speed_px, sim.radius_px)
-    elif sim.trajectory == "diamond":
-        path = diamond_path(n_moves, sim.speed_px, sim.radius_px)
-    else:
+    if sim.trajectory == "random":
         redraw, signs = random_walk_draws(n_moves, 0.2, np.random.default_rng(sim.seed))
-        path = random_walks(redraw[None], signs[None], sim.speed_px, sim.radius_px)[0]
-    return np.asarray(path - path[0], dtype=np.float64)
+        return random_walks(redraw[None], signs[None], sim.speed_px, sim.radius_px)[0]
+    shape = circle_path if sim.trajectory == "circle" else diamond_path
+    path = shape(n_moves, sim.speed_px, sim.radius_px)
+    return np.asarray(path[0] - path, dtype=np.float64)
 
 
 class SimTarget:

@@ -48,6 +48,7 @@ class _Slot:
     reward_sum: float = 0.0
     error_sq_sum: float = 0.0
     episode_steps: int = 0
+    episodes_before: int = 0  # finished in earlier runs (from the saved tables)
 
 
 def controller_name(algorithm: Algorithm) -> ControllerName:
@@ -177,7 +178,7 @@ class ControllerBank:
             algorithm=controller_name(algorithm),
             tables=learner.tables(),
             nu_bar=min(max(learner.nu_bar, 0.0), 1.0),
-            episodes=learner.episode_index,
+            episodes=slot.episodes_before + learner.episode_index,
             steps=slot.steps,
         )
 
@@ -194,6 +195,7 @@ class ControllerBank:
         if math.isfinite(learned.nu_bar):
             slot.learner.set_nu_bar(learned.nu_bar)
         slot.steps = learned.steps
+        slot.episodes_before = learned.episodes
 
 
 def _close_episode_now(learner: OnlineLearner) -> CoverageRequest | None:

@@ -75,8 +75,8 @@ class VisionSettings(BaseModel):
     template_file: Path | None = Field(
         default=None, description="template image; none = lock on to the first frame's centre"
     )
-    template_w_px: int = Field(default=40, ge=8, le=640, description="lock-on region width")
-    template_h_px: int = Field(default=48, ge=8, le=480, description="lock-on region height")
+    template_w_px: int = Field(default=32, ge=8, le=640, description="lock-on region width")
+    template_h_px: int = Field(default=40, ge=8, le=480, description="lock-on region height")
     search_radius_px: int | None = Field(default=12, ge=1, description="processed px; none = all")
     lose_below: float = Field(default=0.5, ge=0.0, le=1.0)
     regain_above: float = Field(default=0.7, ge=0.0, le=1.0)

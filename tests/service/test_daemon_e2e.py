@@ -1,0 +1,275 @@
+"""End to end: ``alice run --sim`` as a real process, watched over Zenoh, steered over HTTP.
+
+One daemon run covers the stream (state, frames, episodes, health with their schemas), a
+controller switch seen on the stream, bounded tracking, SIGTERM → exit 0 with the tables
+saved; a second run loads them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import re
+import signal
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import httpx
+import numpy as np
+import pytest
+import zenoh
+
+from alice.service.store import LoadStatus, NpzTableStore
+from alice.service.telemetry_schema import (
+    EpisodeRecord,
+    FrameInfo,
+    HealthRecord,
+    StateRecord,
+    check_schema,
+)
+from alice.service.zenoh_config import ZenohSettings, open_session
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
+
+ROBOT = "e2e"
+TOKEN = "e2e-token-0123456789abcdef"
+READY_RE = re.compile(r"control API\s+http://127\.0\.0\.1:(\d+)")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Stream:
+    """Samples a plain Zenoh subscriber received: (arrival time, kind, payload, attachment)."""
+
+    items: list[tuple[float, str, bytes, bytes | None]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        kind = str(sample.key_expr).rsplit("/", 1)[-1]
+        attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+        with self.lock:
+            self.items.append((time.monotonic(), kind, sample.payload.to_bytes(), attachment))
+
+    def of(self, kind: str) -> list[tuple[float, bytes, bytes | None]]:
+        with self.lock:
+            return [(t, p, a) for t, k, p, a in self.items if k == kind]
+
+
+def write_config(tmp: Path, api_port: int, zenoh_port: int) -> Path:
+    config = tmp / "alice.toml"
+    config.write_text(
+        f"""
+[loop]
+controller = "rf_q_learning"
+
+[learning]
+t_min = 40
+t_max = 80
+
+[api]
+port = {api_port}
+
+[telemetry]
+robot_id = "{ROBOT}"
+frame_rate_hz = 5
+
+[telemetry.zenoh]
+listen = ["tcp/127.0.0.1:{zenoh_port}"]
+
+[store]
+directory = "{tmp / "state"}"
+""",
+        encoding="utf-8",
+    )
+    return config
+
+
+class Daemon:
+    """``python -m alice run --sim --config FILE`` with its output collected."""
+
+    def __init__(self, config: Path) -> None:
+        self.config = config
+        self.proc: asyncio.subprocess.Process | None = None
+        self.stdout: list[str] = []
+        self.stderr: list[str] = []
+        self._readers: list[asyncio.Task[None]] = []
+
+    async def start(self) -> int:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("ALICE_")}
+        env["ALICE_API_TOKEN"] = TOKEN
+        self.proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "alice",
+            "run",
+            "--sim",
+            "--config",
+            str(self.config),
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+            env=env,
+        )
+        assert self.proc.stdout is not None and self.proc.stderr is not None
+        self._readers = [
+            asyncio.create_task(self._read(self.proc.stdout, self.stdout)),
+            asyncio.create_task(self._read(self.proc.stderr, self.stderr)),
+        ]
+        async with asyncio.timeout(40):
+            while True:
+                for line in self.stdout:
+                    if match := READY_RE.search(line):
+                        return int(match.group(1))
+                if self.proc.returncode is not None:
+                    raise AssertionError("daemon exited early:\n" + "".join(self.stderr))
+                await asyncio.sleep(0.05)
+
+    @staticmethod
+    async def _read(stream: asyncio.StreamReader, into: list[str]) -> None:
+        while line := await stream.readline():
+            into.append(line.decode(errors="replace"))
+
+    async def stop(self) -> int:
+        assert self.proc is not None
+        self.proc.send_signal(signal.SIGTERM)
+        async with asyncio.timeout(30):
+            code = await self.proc.wait()
+        await asyncio.gather(*self._readers)
+        return code
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.returncode is None:
+            self.proc.kill()
+
+
+async def until(condition: Any, timeout_s: float, what: str) -> None:
+    deadline_s = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline_s:
+            raise AssertionError(f"timed out waiting for {what}")
+        await asyncio.sleep(0.02)
+
+
+def subscribe(zenoh_port: int, stream: Stream) -> Any:
+    session = open_session(ZenohSettings(listen=[], connect=[f"tcp/127.0.0.1:{zenoh_port}"]))
+    session.declare_subscriber(f"alice/{ROBOT}/**", stream)
+    return session
+
+
+def states(stream: Stream) -> list[StateRecord]:
+    return [StateRecord.model_validate_json(p) for _, p, _ in stream.of("state")]
+
+
+async def test_alice_run_end_to_end(tmp_path: Path) -> None:
+    api_port, zenoh_port = free_port(), free_port()
+    config = write_config(tmp_path, api_port, zenoh_port)
+    daemon = Daemon(config)
+    stream = Stream()
+    session = None
+    try:
+        port = await daemon.start()
+        assert port == api_port
+        session = subscribe(zenoh_port, stream)
+        # Every record kind arrives with its documented schema.
+        await until(lambda: len(stream.of("state")) > 30, 20, "state records")
+        await until(lambda: stream.of("frame"), 20, "a frame")
+        await until(lambda: stream.of("health"), 20, "a health record")
+        await until(lambda: stream.of("episode"), 30, "an episode record")
+        for kind in ("state", "episode", "health"):
+            for _, payload, _ in stream.of(kind):
+                assert check_schema(json.loads(payload)) == 1
+        first_states = states(stream)
+        assert {s.controller for s in first_states} == {"rf_q_learning"}
+        episode = EpisodeRecord.model_validate_json(stream.of("episode")[0][1])
+        assert episode.controller == "rf_q_learning"
+        assert 40 <= episode.length_steps <= 80  # T_min ≤ length ≤ T_max
+        assert 0.0 <= episode.nu_bar <= 1.0
+        health = HealthRecord.model_validate_json(stream.of("health")[-1][1])
+        assert {"camera", "link", "servo", "coverage"} <= set(health.components)
+        assert health.components["link"].ok and health.components["camera"].ok
+        _, jpeg, attachment = stream.of("frame")[0]
+        assert attachment is not None
+        info = FrameInfo.model_validate_json(attachment)
+        image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        assert image is not None and image.shape[:2] == (info.height_px, info.width_px)
+
+        # Tracking stays bounded: an untrained learner chasing a target that moves 8.5 px
+        # per 50 ms keeps it in view (the processed view is ±80 × ±60 px) most of the time.
+        found = [s for s in first_states if not s.target_lost]
+        assert len(found) >= 0.5 * len(first_states)
+        errors = [math.hypot(s.offset_x_px or 0.0, s.offset_y_px or 0.0) for s in found]
+        assert float(np.median(errors)) < 50.0
+
+        # A controller switch over HTTP shows on the state stream within 200 ms.
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}") as http:
+            refused = await http.put("/controller", json={"name": "sarsa"})
+            assert refused.status_code == 401
+            answer = await http.put(
+                "/controller",
+                json={"name": "sarsa"},
+                headers={"Authorization": f"Bearer {TOKEN}"},
+            )
+            switched_at = time.monotonic()
+            assert answer.status_code == 200
+            await until(
+                lambda: any(
+                    t >= switched_at and StateRecord.model_validate_json(p).controller == "sarsa"
+                    for t, p, _ in stream.of("state")
+                ),
+                5,
+                "a sarsa state record",
+            )
+            seen_at = min(
+                t
+                for t, p, _ in stream.of("state")
+                if t >= switched_at and StateRecord.model_validate_json(p).controller == "sarsa"
+            )
+            assert seen_at - switched_at <= 0.2
+            status = (await http.get("/status")).json()
+            assert status["controller"] == "sarsa"
+        await asyncio.sleep(1.0)  # let sarsa take some steps
+    finally:
+        if session is not None:
+            session.close()
+        code = await daemon.stop() if daemon.proc and daemon.proc.returncode is None else None
+        daemon.kill()
+    assert code == 0, "".join(daemon.stderr[-30:])
+    assert any("tables saved" in line for line in daemon.stdout)
+
+    # The tables of both controllers that ran were saved, and they hold learning.
+    store = NpzTableStore(tmp_path / "state")
+    saved = {}
+    for name in ("rf_q_learning", "sarsa"):
+        result = store.load(name)
+        assert result.status is LoadStatus.LOADED, result.reason
+        assert result.tables is not None
+        saved[name] = result.tables
+        assert result.tables.steps > 0
+        assert any(np.abs(np.asarray(t)).sum() > 0 for t in result.tables.tables.values())
+
+    # A restart loads them: the saved step count carries on from where it stopped.
+    again = Daemon(config)
+    try:
+        await again.start()
+        await asyncio.sleep(1.0)
+    finally:
+        code = await again.stop()
+        again.kill()
+    assert code == 0
+    log = "".join(again.stderr)
+    assert "loaded rf_q_learning tables" in log and "loaded sarsa tables" in log
+    after = store.load("rf_q_learning")
+    assert after.tables is not None and after.tables.steps >= saved["rf_q_learning"].steps
+    assert after.tables.episodes >= saved["rf_q_learning"].episodes
