@@ -243,17 +243,24 @@ class NpzTableStore:
         return self._directory / f"{algorithm}.npz"
 
     def save(self, learned: LearnedTables) -> SaveResult:
-        """Write ``learned`` atomically; an OS error comes back as ``ok=False``.
+        """Write ``learned`` atomically; a failure comes back as ``ok=False`` with the reason.
 
-        Raises ``ValueError`` for tables that could never be loaded again (bad names,
-        non-numeric dtypes, NaN or infinite values, ν̄ outside [0, 1]): that is a bug upstream.
+        Tables that could not be loaded again (NaN or infinite values, non-numeric dtypes,
+        ν̄ outside [0, 1]) are not written: the previous file is worth more. Bad algorithm or
+        table names raise ``ValueError`` (a bug upstream, not a run-time condition).
         """
         path = self.path_for(learned.algorithm)
-        for name, array in learned.tables.items():
+        for name in learned.tables:
             _check_name("table", name)
-            _check_array(f"{learned.algorithm} table {name!r}", np.asarray(array))
-        if not 0.0 <= learned.nu_bar <= 1.0:
-            raise ValueError(f"nu_bar must be in [0, 1], found {learned.nu_bar}")
+        try:
+            for name, array in learned.tables.items():
+                _check_array(f"table {name!r}", np.asarray(array))
+            if not 0.0 <= learned.nu_bar <= 1.0:
+                raise InvalidTablesError(f"nu_bar must be in [0, 1], found {learned.nu_bar}")
+        except InvalidTablesError as exc:
+            return SaveResult(
+                False, path, f"not saving {learned.algorithm}: {exc}; the previous file is kept"
+            )
         if learned.algorithm in self._blocked:
             return SaveResult(False, path, self._blocked[learned.algorithm])
         meta = _metadata(learned, self._now_utc().isoformat(timespec="seconds"))

@@ -173,15 +173,22 @@ def test_second_corrupt_file_at_the_same_second_gets_its_own_name(tmp_path: Path
     assert names == ["sarsa.npz.corrupt-20261214T063000Z", "sarsa.npz.corrupt-20261214T063000Z-2"]
 
 
-def test_tables_that_could_not_be_loaded_again_are_refused_at_save(tmp_path: Path) -> None:
+def test_tables_that_could_not_be_loaded_again_are_not_written(tmp_path: Path) -> None:
     store = NpzTableStore(tmp_path)
-    with pytest.raises(ValueError, match="NaN"):
-        store.save(LearnedTables("sarsa", {"q": np.array([np.inf])}))
+    assert store.save(tables(1.0)).ok
+    before = (tmp_path / "q_learning.npz").read_bytes()
+    diverged = LearnedTables("q_learning", {"q": np.array([1.0, np.inf])})
+    result = store.save(diverged)
+    assert not result.ok and "NaN or infinite" in result.error and "kept" in result.error
+    out_of_range = store.save(LearnedTables("q_learning", {"q": np.zeros(2)}, nu_bar=1.5))
+    assert not out_of_range.ok and "nu_bar" in out_of_range.error
+    text = store.save(LearnedTables("q_learning", {"q": np.array(["a"])}))
+    assert not text.ok and "non-numeric" in text.error
+    assert (tmp_path / "q_learning.npz").read_bytes() == before
     with pytest.raises(ValueError, match="name must match"):
         store.save(LearnedTables("../etc", {"q": np.zeros(2)}))
-    with pytest.raises(ValueError, match="nu_bar"):
-        store.save(LearnedTables("sarsa", {"q": np.zeros(2)}, nu_bar=1.5))
-    assert not list(tmp_path.iterdir())
+    with pytest.raises(ValueError, match="name must match"):
+        store.save(LearnedTables("sarsa", {"Q table": np.zeros(2)}))
 
 
 # --- failures of the disk, in child processes so limits and privileges stay contained -------
