@@ -615,3 +615,22 @@ def test_a_loopback_server_refuses_foreign_host_names(api: httpx.Client) -> None
     # DNS rebinding: a page on evil.example resolving to 127.0.0.1 must not read the robot.
     assert api.get("/status", headers={"Host": "evil.example"}).status_code == 400
     assert api.get("/status", headers={"Host": "localhost:8080"}).status_code == 200
+
+
+@pytest.mark.parametrize(
+    ("content_type", "content"),
+    [
+        ("multipart/form-data", b"no boundary given"),
+        ("multipart/form-data; boundary=xyz", b"--xyz\r\nbroken part without headers"),
+        ("multipart/form-data; boundary=xyz", b"--xyz--\r\n"),
+        ("application/json", b'{"file": "not an upload"}'),
+        ("image/png", png_bytes(template_image())),  # a raw body instead of a form
+    ],
+)
+def test_malformed_uploads_are_4xx(
+    api: httpx.Client, robot: FakeRobot, content_type: str, content: bytes
+) -> None:
+    headers = AUTH | {"Content-Type": content_type}
+    response = api.post("/template", content=content, headers=headers)
+    assert 400 <= response.status_code < 500, response.text
+    assert robot.templates == []
