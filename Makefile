@@ -11,7 +11,8 @@ OUT    ?= out/table1
 .PHONY: run test lint typecheck pytest table1 sweep bench clean help
 
 help:
-	@echo "make run    - run the main job (Table I reproduction in simulation, $(SEEDS) seeds)"
+	@echo "make run    - start the onboard service in simulation (alice run --sim; Ctrl-C stops it)"
+	@echo "make table1 - reproduce the paper's Table I in simulation ($(SEEDS) seeds)"
 	@echo "make test   - run the whole test suite (lint, types, unit + integration tests)"
 	@echo "make bench  - run the benchmark scripts (numbers go in docs/BENCHMARKS.md)"
 
@@ -22,9 +23,10 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/alice experiment table1 --seeds $(SEEDS) --out $(OUT)
+	$(VENV)/bin/alice run --sim
 
-table1: run
+table1: $(STAMP)
+	$(VENV)/bin/alice experiment table1 --seeds $(SEEDS) --out $(OUT)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check alice tests benchmarks
