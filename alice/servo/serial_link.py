@@ -208,7 +208,8 @@ class SerialLink:
 
     async def wait_connected(self, timeout_s: float) -> bool:
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(self._connected.wait(), timeout_s)
+            async with asyncio.timeout(timeout_s):
+                await self._connected.wait()
         return self._ready
 
     async def park(self, mode: ParkMode = ParkMode.PARK) -> None:
@@ -278,7 +279,10 @@ class SerialLink:
             try:
                 if not self._write(data, frames=1):
                     raise DeviceError(f"cannot send {message!r}: the serial port is not open")
-                reply = await asyncio.wait_for(future, timeout_s)
+                # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow a
+                # cancellation that lands as the reply arrives, and aclose() would hang
+                async with asyncio.timeout(timeout_s):
+                    reply = await future
             except TimeoutError:
                 self.stats.reply_timeouts += 1
                 continue
