@@ -146,7 +146,9 @@ async def calls(tel: ZenohTelemetry, clock: ManualClock, n: int) -> dict[str, An
     return out
 
 
-async def loop_lateness(sink: TelemetrySink, duration_s: float) -> list[float]:
+async def loop_lateness(
+    sink: TelemetrySink, duration_s: float, call_s: dict[str, list[float]]
+) -> list[float]:
     frame = camera_frame()
     loop = asyncio.get_running_loop()
     period_s = 0.02
@@ -157,8 +159,13 @@ async def loop_lateness(sink: TelemetrySink, duration_s: float) -> list[float]:
         while (remaining_s := deadline_s - loop.time()) > 0:
             await asyncio.sleep(remaining_s)
         lateness_ms.append((loop.time() - deadline_s) * 1e3)
-        sink.publish_state(state(k))
+        record = state(k)
+        t0 = time.perf_counter()
+        sink.publish_state(record)
+        t1 = time.perf_counter()
         sink.offer_frame(frame, FrameAnnotations(k, deadline_s))
+        call_s["publish_state"].append(t1 - t0)
+        call_s["offer_frame"].append(time.perf_counter() - t1)
     return lateness_ms
 
 
@@ -202,11 +209,13 @@ async def run(n: int, loop_s: float) -> dict[str, Any]:
     endpoint = f"tcp/127.0.0.1:{port}"
     settings = TelemetrySettings(robot_id="bench", zenoh=ZenohSettings(listen=[endpoint]))
     pooled: dict[str, list[float]] = {"loop_null": [], "loop_zenoh": []}
+    paced: dict[str, list[float]] = {"publish_state": [], "offer_frame": []}
     async with ZenohTelemetry(settings) as tel:
         proc = start_subscriber(endpoint)
         for _ in range(2):  # alternate, so a change in the machine's load hits both alike
-            pooled["loop_null"] += await loop_lateness(NullTelemetry(), loop_s / 2)
-            pooled["loop_zenoh"] += await loop_lateness(tel, loop_s / 2)
+            ignored: dict[str, list[float]] = {"publish_state": [], "offer_frame": []}
+            pooled["loop_null"] += await loop_lateness(NullTelemetry(), loop_s / 2, ignored)
+            pooled["loop_zenoh"] += await loop_lateness(tel, loop_s / 2, paced)
         stats = tel.stats().model_dump()
         stop_subscriber(proc)
     for name, lateness_ms in pooled.items():
@@ -217,6 +226,7 @@ async def run(n: int, loop_s: float) -> dict[str, Any]:
             "n": len(lateness_ms),
         }
     results["loop_zenoh"]["stats"] = stats
+    results["paced"] = {name: summary_us(values) for name, values in paced.items()}
     return results
 
 
@@ -257,7 +267,12 @@ def markdown(r: dict[str, Any]) -> str:
         f"{ln['max_ms']:.2f} | {ln['n']} |",
         f"| Zenoh sink, subscriber in another process | {lz['median_ms']:.2f} | "
         f"{lz['p99_ms']:.2f} | {lz['max_ms']:.2f} | {lz['n']} |",
+        "",
+        "| in that loop (50 Hz, subscriber present) | median µs | p99 µs | calls |",
+        "|---|---|---|---|",
     ]
+    for name, v in r["paced"].items():
+        lines.append(f"| `{name}` | {v['median_us']:.1f} | {v['p99_us']:.1f} | {v['n']} |")
     return "\n".join(lines)
 
 
