@@ -2,10 +2,10 @@
 
 It runs ``PicModel`` in its own thread (``select`` on the pty master until the next refresh,
 watchdog deadline or delayed reply is due), so the host opens the pty like a real serial
-port — by the stable symlink path this class keeps pointing at the current pty. Fault injection: drop, corrupt or delay replies, corrupt
-received bytes, reset the PIC mid-run, and unplug (close the pty, remove the symlink, and
-after a while open a new pty behind the same symlink so the host can reconnect).
-Every public method is thread-safe.
+port — by the stable symlink path this class keeps pointing at the current pty. Fault
+injection: drop, corrupt or delay replies, corrupt received bytes, reset the PIC mid-run,
+and unplug (close the pty, remove the symlink, and after a while open a new pty behind the
+same symlink so the host can reconnect). Every public method is thread-safe.
 """
 
 from __future__ import annotations
@@ -79,7 +79,13 @@ class VirtualPic:
     # --- lifecycle ------------------------------------------------------------------
     def start(self) -> str:
         """Open the pty, point ``path`` at it and start the PIC thread; returns ``path``."""
-        self._plug()
+        try:
+            self._plug()
+        except OSError as exc:
+            raise DeviceError(
+                f"the virtual PIC cannot create its link {self.path!r}: {exc.strerror}; "
+                "choose a path in an existing, writable directory (--link)"
+            ) from None
         self._thread = threading.Thread(target=self._loop, name="virtual-pic", daemon=True)
         self._thread.start()
         return self.path
@@ -216,7 +222,11 @@ class VirtualPic:
             self._commands.get()()
         if self._replug_at_s is not None and now_s >= self._replug_at_s:
             self._replug_at_s = None
-            self._plug()
+            try:
+                self._plug()
+            except OSError:  # e.g. the directory is gone for a moment: try again soon
+                self._unplug_now()
+                self._replug_at_s = now_s + 0.5
         due = [frame for at_s, frame in self._delayed if at_s <= now_s]
         self._delayed = [(at_s, frame) for at_s, frame in self._delayed if at_s > now_s]
         for frame in due:

@@ -83,3 +83,17 @@ def test_bad_rate_is_refused() -> None:
     )
     assert result.returncode == 2
     assert "expected a probability in [0, 1], got 1.5" in result.stderr
+
+
+def test_link_in_a_missing_directory_is_a_clear_error(tmp_path: Path) -> None:
+    link = tmp_path / "no-such-dir" / "pic"
+    result = subprocess.run(
+        [sys.executable, "-m", "alice", "virtual-pic", "--link", str(link)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert f"cannot create its link {str(link)!r}" in result.stderr
+    assert "Traceback" not in result.stderr
