@@ -152,6 +152,7 @@ def run_batch(
     camera = worlds.targets[:, 0].copy()
     error = ErrorAccumulator(len(specs), worlds.n_steps, WINDOW_STEPS)
     nu_bars: list[list[float]] = [[] for _ in specs]
+    n_classes: list[list[int]] = [[] for _ in specs]
     perceived = np.zeros((len(specs), 2))
     for n in range(worlds.n_steps):
         error.add(targets[n] - camera)
@@ -168,6 +169,7 @@ def run_batch(
                 result = compute_nu_bar(request)
                 learner.set_nu_bar(run, result.nu_bar, result.mean_reward)
                 nu_bars[run].append(result.nu_bar)
+                n_classes[run].append(result.n_classes)
         if progress is not None and (n + 1) % 250 == 0:
             progress(250 * len(specs))
     if progress is not None:
@@ -186,6 +188,7 @@ def run_batch(
                 nu_bar_mean=float(np.mean(nu_bars[i])) if nu_bars[i] else 0.0,
                 n_steps=spec.scenario.n_steps,
                 window_rms_px=windows[i],
+                n_classes_mean=float(np.mean(n_classes[i])) if n_classes[i] else 0.0,
             ),
             views[i].stats(),
         )

@@ -41,6 +41,7 @@ def test_clean_image_loop_tracks_like_the_geometric_one() -> None:
     for (record, stats), geo in zip(image, geometric, strict=True):
         assert (record.algorithm, record.column, record.seed) == (geo.algorithm, geo.column, 3)
         assert record.n_steps == geo.n_steps == 100
+        assert record.summary().keys() == geo.summary().keys()
         assert stats.lost_fraction == 0.0 and stats.perception_rms_px < 0.5
         assert record.rms_px == pytest.approx(geo.rms_px, abs=0.3)
 
