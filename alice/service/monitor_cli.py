@@ -35,23 +35,50 @@ class NoRobotError(AliceError):
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Watch a robot's Zenoh telemetry in a live terminal dashboard.",
+        epilog="Exit status: 0 done; 1 --once saw no state; 2 bad options or no robot found. "
+        "See docs/OPERATIONS.md, 'Monitoring (Zenoh)'.",
+    )
     p.add_argument(
         "--connect",
         action="append",
         metavar="ENDPOINT",
         help=f"Zenoh endpoint of the robot or router (repeatable; default {DEFAULT_LISTEN})",
     )
-    p.add_argument("--mode", choices=["peer", "client"], default="peer", help="Zenoh role")
-    p.add_argument("--robot", default="*", help="robot id to watch (default: the one alive)")
-    p.add_argument("--wait", type=float, default=5.0, metavar="S", help="seconds to find it")
-    p.add_argument("--tls-root-ca", type=Path, help="CA certificate (PEM) for tls/ endpoints")
-    p.add_argument("--tls-cert", type=Path, help="client certificate (PEM) for mutual TLS")
-    p.add_argument("--tls-key", type=Path, help="client private key (PEM) for mutual TLS")
+    p.add_argument(
+        "--mode",
+        choices=["peer", "client"],
+        default="peer",
+        help="Zenoh role (client: via a router)",
+    )
+    p.add_argument(
+        "--robot", default="*", metavar="ID", help="robot id to watch (default: the one alive)"
+    )
+    p.add_argument(
+        "--wait", type=float, default=5.0, metavar="S", help="seconds to find it (default 5)"
+    )
+    p.add_argument(
+        "--tls-root-ca", type=Path, metavar="PEM", help="CA certificate (PEM) for tls/ endpoints"
+    )
+    p.add_argument(
+        "--tls-cert", type=Path, metavar="PEM", help="client certificate (PEM) for mutual TLS"
+    )
+    p.add_argument(
+        "--tls-key", type=Path, metavar="PEM", help="client private key (PEM) for mutual TLS"
+    )
     p.add_argument("--user", help="Zenoh user name (router with user/password auth)")
-    p.add_argument("--password-file", type=Path, help="file holding the Zenoh password")
+    p.add_argument(
+        "--password-file", type=Path, metavar="FILE", help="file holding the Zenoh password"
+    )
     p.add_argument("--save-frames", type=Path, metavar="DIR", help="write each JPEG frame here")
-    p.add_argument("--record", type=Path, metavar="FILE", help="append every message as JSON lines")
+    p.add_argument(
+        "--record",
+        type=Path,
+        metavar="FILE",
+        help="append every message as JSON lines (frames inline, base64)",
+    )
     p.add_argument("--replay", type=Path, metavar="FILE", help="render a recording and exit")
     stop = p.add_mutually_exclusive_group()
     stop.add_argument(
