@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import faulthandler
+import io
 import logging
 import os
 import signal
@@ -37,14 +39,15 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
+    settings = load_settings(args.config, sim=args.sim)  # bad settings: exit 2 before anything
     logging.basicConfig(
         level=getattr(logging, args.log_level),
         stream=sys.stderr,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    settings = load_settings(args.config, sim=args.sim)
-    from alice.service.daemon import run_daemon  # after the settings: errors come first
+    with contextlib.suppress(AttributeError, ValueError, io.UnsupportedOperation):
+        faulthandler.register(signal.SIGUSR1)  # `kill -USR1 <pid>` prints every thread's stack
+    from alice.service.daemon import run_daemon
 
     if settings.loop.uvloop:
         try:
