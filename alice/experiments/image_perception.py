@@ -246,3 +246,37 @@ def _run_parallel(
             if progress is not None:
                 progress(specs[i].scenario.n_steps)
     return [r for r in records if r is not None]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m alice.experiments.image_perception``: per-run perception statistics
+    (lost fraction, perception error) next to the tracking error, for the docs."""
+    import argparse
+
+    from alice.experiments.table1 import COLUMN_NAMES, plan_table1
+    from alice.learning.params import ALGORITHM_NAMES, parse_algorithm
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--algorithms", default="classical,actor_critic")
+    parser.add_argument("--columns", default=",".join(COLUMN_NAMES))
+    args = parser.parse_args(argv)
+    names = [a.strip() for a in args.algorithms.split(",")]
+    unknown = [a for a in names if a not in ALGORITHM_NAMES]
+    if unknown:
+        parser.error(f"unknown algorithms {unknown}; allowed: {', '.join(ALGORITHM_NAMES)}")
+    columns = [c.strip() for c in args.columns.split(",")]
+    specs = plan_table1(range(args.seeds), None, [parse_algorithm(a) for a in names], columns)
+    settings = settings_from_env()
+    print(f"# {settings!r}")
+    print("algorithm,column,seed,rms_px,lost_fraction,perception_rms_px")
+    for record, stats in run_specs_with_stats(specs, settings):
+        print(
+            f"{record.algorithm},{record.column},{record.seed},{record.rms_px:.3f},"
+            f"{stats.lost_fraction:.4f},{stats.perception_rms_px:.3f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
