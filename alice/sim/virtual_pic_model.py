@@ -135,7 +135,8 @@ class PicModel:
     def _refresh(self) -> None:
         servo_step_us = self.servo_speed_us_per_s * REFRESH_S
         for ch in self.channels:
-            ch.output_us = slew_limit(ch.output_us, ch.target_us, ch.max_slew_us)
+            stepped_us = slew_limit(ch.output_us, ch.target_us, ch.max_slew_us)
+            ch.output_us = min(max(stepped_us, ch.min_pulse_us), ch.max_pulse_us)
             ch.position_us = slew_limit(ch.position_us, ch.output_us, servo_step_us)
 
     def _trip(self) -> None:
@@ -222,6 +223,7 @@ class PicModel:
         ch.min_pulse_us, ch.max_pulse_us = m.min_pulse_us, m.max_pulse_us
         ch.park_pulse_us, ch.max_slew_us = m.park_pulse_us, m.max_slew_us
         ch.target_us = min(max(ch.target_us, ch.min_pulse_us), ch.max_pulse_us)
+        ch.output_us = min(max(ch.output_us, ch.min_pulse_us), ch.max_pulse_us)
         return Ack(MsgType.SET_LIMITS)
 
     def _park(self, mode: int) -> Message:
