@@ -17,6 +17,7 @@ import platform
 import statistics
 import time
 from collections.abc import Callable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -151,43 +152,54 @@ def bench_render(repeats: int) -> dict[str, float]:
     return median_us(fns, max(50, repeats // 4))
 
 
+def print_report(results: dict[str, Any]) -> None:
+    """The figures as Markdown, ready for docs/BENCHMARKS.md."""
+    before, after = results["load_avg_before"][0], results["load_avg_after"][0]
+    print(f"# {results['machine']}; load avg before {before:.2f}, after {after:.2f}")
+    print("\nlocate (median µs), 640×480 BGR → Target, 40×40 template")
+    head = ("decimation", "SSD method (auto)", "locate", "bare cv2 calls", "ratio", "windowed")
+    print("| " + " | ".join((*head, "grey-level")) + " |")
+    print("|---" * (len(head) + 1) + "|")
+    for r in results["locate"]:
+        cells = (
+            f"×{r['factor']}",
+            r["auto_method"],
+            f"{r['locate']:.0f}",
+            f"{r['bare']:.0f}",
+            f"{r['locate'] / r['bare']:.2f}",
+            f"{r['windowed']:.0f}",
+            f"{r['grey_level']:.0f}",
+        )
+        print("| " + " | ".join(cells) + " |")
+    print("\nSSD surface only (median µs), on the decimated grey image")
+    for r in results["ssd_methods"]:
+        listing = ", ".join(f"{k} {v:.0f}" for k, v in r.items() if isinstance(v, float))
+        print(f"- ×{r['factor']} (template {r['template_px']}): {listing}")
+    for title, key in (("preprocessing", "preprocess"), ("SimCamera.render 640×480", "render")):
+        print(f"\n{title} (median µs)")
+        for name, v in results[key].items():
+            print(f"- {name}: {v:.0f}")
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--repeats", type=int, default=2000)
     parser.add_argument("--json", help="also write the figures here")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     cam = SimCamera(lambda: (0.0, 0.0), lambda: (0.0, 0.0), SimCameraSettings(), ManualClock())
     frame = Frame(cam.render((0.0, 0.0), (0.0, 0.0), 0.0), 1, 0.0)
-    load_before = os.getloadavg()
-    results = {
-        "machine": f"{platform.machine()} {os.cpu_count()} CPU, Python {platform.python_version()}, "
-        f"OpenCV {cv2.__version__}, numpy {np.__version__}",
-        "load_avg_before": load_before,
-        "locate": bench_locate(frame, args.repeats),
-        "ssd_methods": bench_methods(frame, args.repeats),
-        "preprocess": bench_preprocess(frame, args.repeats),
-        "render": bench_render(args.repeats),
-        "load_avg_after": os.getloadavg(),
-    }
-    print(f"# {results['machine']}; load avg before {load_before[0]:.2f}, after "
-          f"{results['load_avg_after'][0]:.2f}")  # fmt: skip
-    print("\nlocate (median µs), 640×480 BGR → Target, 40×40 template")
-    print("| decimation | SSD method (auto) | locate | bare cv2 calls | ratio | windowed | grey-level |")
-    print("|---|---|---|---|---|---|---|")
-    for r in results["locate"]:  # type: ignore[attr-defined]
-        print(f"| ×{r['factor']} | {r['auto_method']} | {r['locate']:.0f} | {r['bare']:.0f} | "
-              f"{r['locate'] / r['bare']:.2f} | {r['windowed']:.0f} | {r['grey_level']:.0f} |")  # fmt: skip
-    print("\nSSD surface only (median µs), on the decimated grey image")
-    for r in results["ssd_methods"]:  # type: ignore[attr-defined]
-        cells = ", ".join(f"{k} {v:.0f}" for k, v in r.items() if isinstance(v, float))
-        print(f"- ×{r['factor']} (template {r['template_px']}): {cells}")
-    print("\npreprocessing (median µs)")
-    for name, v in results["preprocess"].items():  # type: ignore[union-attr]
-        print(f"- {name}: {v:.0f}")
-    print("\nSimCamera.render 640×480 (median µs)")
-    for name, v in results["render"].items():  # type: ignore[union-attr]
-        print(f"- {name}: {v:.0f}")
+    machine = (
+        f"{platform.machine()} {os.cpu_count()} CPU, Python {platform.python_version()}, "
+        f"OpenCV {cv2.__version__}, numpy {np.__version__}"
+    )
+    results: dict[str, Any] = {"machine": machine, "load_avg_before": os.getloadavg()}
+    results["locate"] = bench_locate(frame, args.repeats)
+    results["ssd_methods"] = bench_methods(frame, args.repeats)
+    results["preprocess"] = bench_preprocess(frame, args.repeats)
+    results["render"] = bench_render(args.repeats)
+    results["load_avg_after"] = os.getloadavg()
+    print_report(results)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(results, f, indent=2)
