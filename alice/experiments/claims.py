@@ -89,6 +89,12 @@ def _lt(left: Cell, right: Cell, band: tuple[float, float] | None = None) -> Com
     return Comparison(left, right, band)
 
 
+def _others(algorithm: Algorithm, *also_excluded: Algorithm) -> list[Algorithm]:
+    """The learners with another update rule than ``algorithm`` (and not ``also_excluded``)."""
+    excluded = {algorithm.base, *also_excluded}
+    return [a for a in LEARNERS if a.base not in excluded and a not in excluded]
+
+
 def _best(cell: Cell, others: Sequence[Algorithm]) -> tuple[Comparison, ...]:
     return tuple(_lt(cell, (o, cell[1])) for o in others if o is not cell[0])
 
@@ -179,34 +185,35 @@ CLAIMS: tuple[Claim, ...] = (
         "noise: classical is worst (3.95 px); every learner beats it",
         tuple(_lt((a, "noise"), (A.CLASSICAL, "noise")) for a in LEARNERS),
     ),
-    # The same rankings among the six learners only (the paper's text ranks learners
-    # against each other as well as against classical tracking).
+    # The same rankings among the learners only, each against the *other* update rules
+    # (its own RF twin aside: X vs RF-X is its own claim above). The paper's text ranks the
+    # learners against each other as well as against classical tracking.
     Claim(
         "1min-ac-sarsa-lowest-learners",
-        "1 min, among learners: actor-critic and sarsa are lowest",
-        _best((A.ACTOR_CRITIC, "1min"), [a for a in LEARNERS if a is not A.SARSA])
-        + _best((A.SARSA, "1min"), [a for a in LEARNERS if a is not A.ACTOR_CRITIC]),
+        "1 min, among the other learners: actor-critic and sarsa are lowest",
+        _best((A.ACTOR_CRITIC, "1min"), _others(A.ACTOR_CRITIC, A.SARSA))
+        + _best((A.SARSA, "1min"), _others(A.SARSA, A.ACTOR_CRITIC)),
     ),
     Claim(
         "5min-rfq-best-learners",
-        "5 min, among learners: RF Q-learning is lowest",
-        _best((A.RF_Q_LEARNING, "5min"), LEARNERS),
+        "5 min, among the other learners: RF Q-learning is lowest",
+        _best((A.RF_Q_LEARNING, "5min"), _others(A.RF_Q_LEARNING)),
     ),
     Claim(
         "speed-ac-best-learners",
-        "speed (10,10), among learners: actor-critic is lowest",
-        _best((A.ACTOR_CRITIC, "speed"), LEARNERS),
+        "speed (10,10), among the other learners: actor-critic is lowest",
+        _best((A.ACTOR_CRITIC, "speed"), _others(A.ACTOR_CRITIC)),
     ),
     Claim(
         "random-rfq-ac-best-learners",
-        "random, among learners: RF Q-learning and actor-critic are lowest",
-        _best((A.RF_Q_LEARNING, "random"), [a for a in LEARNERS if a is not A.ACTOR_CRITIC])
-        + _best((A.ACTOR_CRITIC, "random"), [a for a in LEARNERS if a is not A.RF_Q_LEARNING]),
+        "random, among the other learners: RF Q-learning and actor-critic are lowest",
+        _best((A.RF_Q_LEARNING, "random"), _others(A.RF_Q_LEARNING, A.ACTOR_CRITIC))
+        + _best((A.ACTOR_CRITIC, "random"), _others(A.ACTOR_CRITIC, A.RF_Q_LEARNING)),
     ),
     Claim(
         "noise-ac-best-learners",
-        "noise, among learners: actor-critic is lowest",
-        _best((A.ACTOR_CRITIC, "noise"), LEARNERS),
+        "noise, among the other learners: actor-critic is lowest",
+        _best((A.ACTOR_CRITIC, "noise"), _others(A.ACTOR_CRITIC)),
     ),
     Claim(
         "noise-q-beats-sarsa",
