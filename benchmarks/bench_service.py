@@ -229,9 +229,7 @@ async def main(seconds: float, status_hz: float) -> None:
     print("\n| measure | value | target |")
     print("|---|---|---|")
     print(f"| frame → servo command, median | {statistics.median(f2c):.1f} ms | |")
-    print(
-        f"| frame → servo command, p99 | {q(f2c, 99):.1f} ms | ≤ 53 ms (20 ms window + 33 ms frame) |"
-    )
+    print(f"| frame → servo command, p99 | {q(f2c, 99):.1f} ms | ≤ 53 ms (window + frame) |")
     print(
         f"| servo lateness p50 / p99 / max | {servo['lateness_p50_ms']:.2f} / "
         f"{servo['lateness_p99_ms']:.2f} / {servo['lateness_max_ms']:.2f} ms | p99 ≤ 3 ms |"
@@ -245,9 +243,7 @@ async def main(seconds: float, status_hz: float) -> None:
         f"no more than otherwise |"
     )
     print(f"| largest frame gap otherwise | {other:.1f} ms | |")
-    print(
-        f"| CPU, daemon process (incl. simulated camera + PIC) | {daemon_pct:.1f} % of a core | ≤ 15 % |"
-    )
+    print(f"| CPU, daemon (incl. sim camera + PIC) | {daemon_pct:.1f} % of a core | ≤ 15 % |")
     print(f"| CPU of the VirtualPic thread alone | {100 * pic_cpu / wall_s:.1f} % of a core | |")
     print(f"| CPU, daemon + fork server + worker | {all_pct:.1f} % of a core | |")
     print(
