@@ -5,13 +5,19 @@ CFLAGS  ?= -std=c99 -O2 -Wall -Wextra -Wpedantic -Wconversion -Werror
 VECTORS := $(sort $(wildcard ../vectors/*.json))
 BUILD   ?= build
 
-.PHONY: test clean
+.PHONY: test sanitize clean
 
 test: $(BUILD)/test_vectors
 	$(BUILD)/test_vectors $(VECTORS)
 
 $(BUILD)/test_vectors: test_vectors.c json_min.c alice_proto.c alice_proto.h json_min.h | $(BUILD)
 	$(CC) $(CFLAGS) -DALICE_PROTO_FIELD_NAMES -o $@ test_vectors.c json_min.c alice_proto.c
+
+# the same test under AddressSanitizer + UndefinedBehaviorSanitizer (needs libasan/libubsan)
+sanitize: | $(BUILD)
+	$(CC) -std=c99 -g -O1 -fsanitize=address,undefined -fno-omit-frame-pointer -Wall -Wextra \
+	  -DALICE_PROTO_FIELD_NAMES -o $(BUILD)/test_vectors_san test_vectors.c json_min.c alice_proto.c
+	$(BUILD)/test_vectors_san $(VECTORS)
 
 $(BUILD):
 	mkdir -p $(BUILD)
