@@ -225,3 +225,23 @@ def test_bad_options_are_explained(
     assert main(["monitor", *args]) == 2
     err = capsys.readouterr().err
     assert err.startswith("alice monitor: error:") and fragment in err
+
+
+async def test_a_robot_that_stops_is_shown_gone(tmp_path: Path) -> None:
+    port = free_port()
+    record = tmp_path / "gone.jsonl"
+    async with robot(port):
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "alice", "monitor", "--connect", f"tcp/127.0.0.1:{port}",
+            "--duration", "2.5", "--record", str(record),
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+        )  # fmt: skip
+        deadline_s = asyncio.get_running_loop().time() + PROCESS_TIMEOUT_S
+        while not (record.exists() and "/state" in record.read_text()):
+            assert asyncio.get_running_loop().time() < deadline_s, "monitor never got state"
+            await asyncio.sleep(0.05)
+    out, err = await asyncio.wait_for(proc.communicate(), PROCESS_TIMEOUT_S)
+    assert proc.returncode == 0, err.decode()
+    alive = [m.alive for m in read_recording(record) if m.kind is RecordKind.ALIVE]
+    assert alive == [True, False]  # the token appeared, then went with the robot's session
+    assert "GONE" in out.decode()
