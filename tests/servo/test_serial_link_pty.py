@@ -231,3 +231,33 @@ def test_killing_the_host_process_parks_within_the_watchdog_time(pic: VirtualPic
     finally:
         host.kill()
         host.wait(timeout=5)
+
+
+def test_a_stalled_host_is_parked_and_resumes_without_a_jump(pic: VirtualPic) -> None:
+    host = subprocess.Popen(
+        [sys.executable, "-c", HOST_SCRIPT, pic.path], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert host.stdout is not None and host.stdout.readline().strip() == "connected"
+        deadline = time.monotonic() + 5.0
+        while pic.positions_us()[PAN] != 2000.0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        os.kill(host.pid, signal.SIGSTOP)  # the host's loop stalls; the PIC must not
+        while pic.snapshot().watchdog != WatchdogState.TRIPPED:
+            assert time.monotonic() < deadline + 2.0, "the PIC never tripped its watchdog"
+            time.sleep(0.005)
+        while pic.positions_us()[PAN] != 1500.0:  # parked (park pulse 1500)
+            assert time.monotonic() < deadline + 4.0, "the PIC did not park"
+            time.sleep(0.005)
+        before = len(pic.applied_targets())
+        os.kill(host.pid, signal.SIGCONT)
+        while pic.positions_us()[PAN] != 2000.0:
+            assert time.monotonic() < deadline + 10.0, "control did not resume"
+            time.sleep(0.01)
+        resumed = [t[PAN] for t in pic.applied_targets()[before:]]
+        assert 1500 <= resumed[0] <= 1600  # from the parked position, one slew step
+        assert all(abs(b - a) <= 100 for a, b in itertools.pairwise(resumed))
+        assert pic.snapshot().fault == FaultCode.NONE
+    finally:
+        host.kill()
+        host.wait(timeout=5)
