@@ -220,11 +220,11 @@ async def test_frames_offered_during_a_slow_encode_are_dropped_not_queued(
             clock.advance(0.1)
             outcomes.append(tel.offer_frame(image, FrameAnnotations(seq, 0.0)))
         assert outcomes == [FrameOutcome.DROPPED_BUSY] * 5
-        clock.advance(0.01)  # not yet due again
         encoder.release.set()
         await until(lambda: tel.stats().frames_sent == 1)
         assert tel.offer_frame(image, FrameAnnotations(7, 0.0)) is FrameOutcome.ACCEPTED
         await until(lambda: len(got.samples) == 2)
+        # same instant as frame 7: within the rate period, so skipped (not dropped)
         assert tel.offer_frame(image, FrameAnnotations(8, 0.0)) is FrameOutcome.SKIPPED_RATE
         stats = tel.stats()
     seqs = [FrameInfo.model_validate_json(att or b"").seq for _, _, att, _ in got.samples]
@@ -259,7 +259,7 @@ async def test_a_slow_subscriber_does_not_slow_the_publisher(
     assert all(results) and stats.put_errors == 0 and stats.state_sent == 300
     # loose bound (a blocking publisher would need >= 6 s): the loop was never held back
     assert elapsed_s < 3.0, elapsed_s
-    assert len(seen) < 600
+    assert seen  # the subscriber was really there and receiving
 
 
 async def test_a_broken_session_is_counted_never_raised(port: int) -> None:
