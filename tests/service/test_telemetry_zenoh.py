@@ -256,10 +256,10 @@ async def test_a_slow_subscriber_does_not_slow_the_publisher(
             tel.offer_frame(big, FrameAnnotations(i, float(i)))
         elapsed_s = time.perf_counter() - t0_s
         stats = tel.stats()
+        await until(lambda: bool(seen))  # the subscriber was really there and receiving
     assert all(results) and stats.put_errors == 0 and stats.state_sent == 300
     # loose bound (a blocking publisher would need >= 6 s): the loop was never held back
     assert elapsed_s < 3.0, elapsed_s
-    assert seen  # the subscriber was really there and receiving
 
 
 async def test_a_broken_session_is_counted_never_raised(port: int) -> None:
