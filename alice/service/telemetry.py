@@ -383,6 +383,11 @@ class ZenohTelemetry:
     def offer_frame(
         self, image_bgr: npt.NDArray[np.uint8], annotations: FrameAnnotations
     ) -> FrameOutcome:
+        """Hand a frame to the encoder thread if it is due and the thread is idle.
+
+        The array is read on that thread after this returns, without a copy: the caller must
+        not write into it afterwards (camera frames are never modified once captured).
+        """
         self._ledger.add("frames_offered")
         worker = self._worker
         if self._gate is None:
