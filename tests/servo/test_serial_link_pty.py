@@ -261,3 +261,21 @@ def test_a_stalled_host_is_parked_and_resumes_without_a_jump(pic: VirtualPic) ->
     finally:
         host.kill()
         host.wait(timeout=5)
+
+
+async def test_a_replug_behind_the_same_path_is_noticed(pic: VirtualPic, link: SerialLink) -> None:
+    first = pic.pty_path
+    pic.unplug(0.0)  # a new pty behind the same symlink almost at once
+    await _until(lambda: link.session == 2, 3.0, "a new session on the new pty")
+    assert pic.pty_path != first and link.connected
+
+
+async def test_a_pic_speaking_another_protocol_version_is_refused(
+    pic: VirtualPic, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import alice.sim.virtual_pic_model as firmware
+
+    monkeypatch.setattr(firmware, "PROTOCOL_VERSION", 2)  # "newer firmware" on the PIC
+    with pytest.raises(PicNackError) as err:
+        await SerialLink(ServoSettings(device=pic.path, connect_timeout_ms=2000)).start()
+    assert "NACK BAD_VERSION" in str(err.value) and "flash the firmware" in str(err.value)
