@@ -98,6 +98,7 @@ class LinkStats:
     rx_bytes: int = 0
     nacks: int = 0
     reply_timeouts: int = 0
+    cycles_skipped_busy: int = 0
     last_error: str = ""
 
 
@@ -157,6 +158,11 @@ class SerialLink:
 
     def send_cycle(self, pulse_us: Pulses, host_cycle: int) -> bool:
         if not self._ready:
+            return False
+        transport = self._transport
+        if transport is not None and transport.get_write_buffer_size() > 0:
+            # the last cycle's bytes have not left yet: skip rather than queue old targets
+            self.stats.cycles_skipped_busy += 1
             return False
         data = self._frame(SetTargets(pulse_us)) + self._frame(Heartbeat(host_cycle & 0xFFFF))
         if self._unanswered_since_s is None:
