@@ -336,16 +336,17 @@ class SerialLink:
 
     async def _start_session(self) -> None:
         self._ready = False
+        self._connected.clear()
         try:
             hello = await self.request(Hello(PROTOCOL_VERSION))
         except DeviceError as exc:
             if isinstance(exc, PicNackError):
                 raise
             raise _LinkLostError(str(exc)) from None
-        assert isinstance(hello, HelloReply)
-        if hello.version != PROTOCOL_VERSION:
+        if not isinstance(hello, HelloReply) or hello.version != PROTOCOL_VERSION:
+            version = hello.version if isinstance(hello, HelloReply) else "?"
             raise DeviceError(
-                f"the PIC speaks protocol version {hello.version}, this host {PROTOCOL_VERSION}; "
+                f"the PIC speaks protocol version {version}, this host {PROTOCOL_VERSION}; "
                 "flash the firmware matching firmware_proto/SPEC.md"
             )
         try:
@@ -368,11 +369,11 @@ class SerialLink:
                 )
             )
         status = await self.request(Heartbeat(0))
-        assert isinstance(status, Status)
-        if status.fault != FaultCode.NONE:
+        if isinstance(status, Status) and status.fault != FaultCode.NONE:
             await self.request(ClearFault())
             status = await self.request(Heartbeat(0))
-        assert isinstance(status, Status)
+        if not isinstance(status, Status):  # cannot happen: _dispatch matches reply types
+            raise _LinkLostError(f"expected STATUS, got {status!r}")
         self._status.put(status)
         self._fault_seen = False
         self._unanswered_since_s = None
