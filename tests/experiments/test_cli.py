@@ -29,10 +29,9 @@ def _alice(*args: str) -> subprocess.CompletedProcess[str]:
 
 def test_table1_writes_its_outputs_and_repeats_exactly(tmp_path: Path) -> None:
     first, second = tmp_path / "a", tmp_path / "b"
-    run_a = _alice("table1", *QUICK, "--out", str(first))
-    run_b = _alice("table1", *QUICK, "--out", str(second), "--jobs", "2")
+    run_a = _alice("table1", *QUICK, "--out", str(first))  # a real `alice` process
     assert run_a.returncode == 0, run_a.stderr
-    assert run_b.returncode == 0, run_b.stderr
+    assert main(["experiment", "table1", *QUICK, "--out", str(second), "--jobs", "2"]) == 0
     for name in ("results.json", "results.csv", "report.md", "table1.png", "error_1min.png"):
         assert (first / name).stat().st_size > 0, name
     doc_a = json.loads((first / "results.json").read_text())

@@ -59,7 +59,7 @@ def _run(controller: QLearning | Sarsa | ActorCritic, steps: int, seed: int) -> 
 def test_q_learning_converges_to_q_star() -> None:
     params = LearningParams(alpha=0.1, gamma=GAMMA, epsilon=0.3, max_move_steps=3)
     ql = QLearning(1, params, ACTIONS)
-    _run(ql, 20_000, seed=1)
+    _run(ql, 10_000, seed=1)
     expected = _value_iteration(None)
     for s in (0, 2):
         assert ql.tables["q"][0, s] == pytest.approx(expected[s], abs=1e-6)
