@@ -42,6 +42,7 @@ _MODELS: dict[RecordKind, type[BaseModel]] = {
     RecordKind.HEALTH: HealthRecord,
 }
 RMS_WINDOW_STEPS = 50
+MAX_JSON_BYTES = 1024 * 1024  # a record is < 2 KiB; refuse to parse anything huge
 HISTORY_STEPS = 250
 EPISODE_ROWS = 8
 _SPARK = "▁▂▃▄▅▆▇█"
@@ -63,10 +64,14 @@ class MonitorMessage:
 
 
 def _parse_json(data: bytes, what: str) -> dict[str, object]:
+    if len(data) > MAX_JSON_BYTES:
+        raise ValueError(f"{what} is {len(data)} bytes, more than any record ({MAX_JSON_BYTES})")
     try:
         obj = json.loads(data)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{what} is not JSON: {exc}") from None
+    except RecursionError:  # hostile nesting: json's C scanner recurses per level
+        raise ValueError(f"{what} is JSON nested too deeply to be a record") from None
     if not isinstance(obj, dict):
         raise ValueError(f"{what} is JSON but not an object")
     check_schema(obj)

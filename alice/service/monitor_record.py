@@ -34,8 +34,8 @@ def _json_or_none(data: bytes | None) -> Any:
         return None
     try:
         return json.loads(data)
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        return None
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return None  # recorded verbatim as base64 instead
 
 
 def record_line(msg: MonitorMessage) -> str:
@@ -93,7 +93,7 @@ def read_recording(path: Path) -> Iterator[MonitorMessage]:
         try:
             line = json.loads(text)
             msg = message_from_line(line)
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, RecursionError) as exc:
             if number == len(lines):
                 return
             raise InputFileError(
