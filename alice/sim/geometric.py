@@ -14,6 +14,7 @@ worker process) and hands it back to the learner.
 
 from __future__ import annotations
 
+from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -94,13 +95,15 @@ def build_worlds(scenarios: Sequence[Scenario], seeds: Sequence[Seed]) -> Worlds
     n_moves = scenarios[0].n_moves
     targets = np.zeros((len(scenarios), n_moves + 1, 2))
     noise = np.zeros((len(scenarios), steps, 2))
-    walks: list[int] = []
-    draws: list[tuple[npt.NDArray[np.bool_], IntArray]] = []
+    # Random walks are sequential in time: drawn per run, walked as one batch per
+    # (speed, radius) so the loop over moves runs once for all of them.
+    walks: dict[tuple[tuple[float, float], float], list[int]] = defaultdict(list)
+    draws: dict[int, tuple[npt.NDArray[np.bool_], IntArray]] = {}
     for i, (scenario, seed) in enumerate(zip(scenarios, seeds, strict=True)):
         rng = generator(seed)
         if scenario.trajectory == "random":
-            walks.append(i)
-            draws.append(random_walk_draws(n_moves, scenario.redraw_probability, rng))
+            walks[(scenario.speed_px, scenario.radius_px)].append(i)
+            draws[i] = random_walk_draws(n_moves, scenario.redraw_probability, rng)
         elif scenario.trajectory == "diamond":
             targets[i] = diamond_path(n_moves, scenario.speed_px, scenario.radius_px)
         else:
@@ -108,17 +111,10 @@ def build_worlds(scenarios: Sequence[Scenario], seeds: Sequence[Seed]) -> Worlds
         if scenario.noise:
             amplitude, p = scenario.noise_amplitude_px, scenario.noise_probability
             noise[i] = perception_noise(steps, amplitude, p, rng)
-    for speed in {scenarios[i].speed_px for i in walks}:
-        for radius in {scenarios[i].radius_px for i in walks}:
-            group = [
-                k
-                for k, i in enumerate(walks)
-                if scenarios[i].speed_px == speed and scenarios[i].radius_px == radius
-            ]
-            if group:
-                redraw = np.stack([draws[k][0] for k in group])
-                signs = np.stack([draws[k][1] for k in group])
-                targets[[walks[k] for k in group]] = random_walks(redraw, signs, speed, radius)
+    for (speed, radius), runs in walks.items():
+        redraw = np.stack([draws[i][0] for i in runs])
+        signs = np.stack([draws[i][1] for i in runs])
+        targets[runs] = random_walks(redraw, signs, speed, radius)
     return Worlds(targets, noise, steps)
 
 
