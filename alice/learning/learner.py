@@ -156,12 +156,17 @@ class BatchLearner:
         v_s2 = self._controller.values(t.s2)
         ended = episode_ends(self.episode_length, v_s, v_s2, p.t_min, p.t_max)
         if ended.any():
-            for i in np.flatnonzero(ended):
-                self._finished[int(i)] = self._ethogram.rows(int(i))
-            self._ethogram.clear(ended)
-            self.episode_length[ended] = 0
-            self.episodes_completed += ended
+            self.end_episodes(ended)
         return ended
+
+    def end_episodes(self, runs: BoolArray) -> None:
+        """End the running episodes of ``runs`` (a (B,) mask) now, as the episode rule does:
+        their ethograms wait for ``take_coverage_request``, lengths restart at 0."""
+        for i in np.flatnonzero(runs):
+            self._finished[int(i)] = self._ethogram.rows(int(i))
+        self._ethogram.clear(runs)
+        self.episode_length[runs] = 0
+        self.episodes_completed += runs
 
     def _record(self, t: Transition, steps: IntArray, u: FloatArray) -> None:
         """Offer the transition to the ethogram; its t column is the run's step count.

@@ -89,6 +89,15 @@ class OnlineLearner:
         """The last finished episode's ethogram as a ν̄ job, once (None when none waits)."""
         return self._batch.take_coverage_request(0, tag=f"episode-{self._episode_index}")
 
+    def end_episode(self) -> CoverageRequest | None:
+        """End the running episode now (e.g. an operator's request) and hand out its
+        ethogram as ``take_ethogram`` would; None for classical tracking (no episodes)."""
+        if self.algorithm is Algorithm.CLASSICAL:
+            return None
+        self._batch.end_episodes(np.ones(1, dtype=np.bool_))
+        self._episode_index += 1
+        return self.take_ethogram()
+
     def set_nu_bar(self, nu_bar: float, mean_reward: float | None = None) -> None:
         """Apply ν̄ (RF variants then learn with (1 − ν̄)·α); ``mean_reward`` feeds the
         ``previous_mean`` threshold mode."""

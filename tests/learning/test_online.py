@@ -58,6 +58,18 @@ def test_episode_end_hands_out_a_picklable_ethogram_and_keeps_the_old_nu_until_s
     assert learner.alpha_eff == pytest.approx((1 - result.nu_bar) * 0.1)
 
 
+def test_an_episode_can_be_ended_on_request() -> None:
+    learner = OnlineLearner("rf_actor_critic", seed=4)
+    for o in _offsets(51):
+        learner.step(tuple(o))
+    assert learner.episode_length == 50
+    request = learner.end_episode()
+    assert request is not None and request.rows.shape == (10, 4)  # every 5th of 50
+    assert learner.episode_index == 1 and learner.episode_length == 0
+    assert learner.take_ethogram() is None
+    assert OnlineLearner("classical").end_episode() is None
+
+
 def test_tables_round_trip_and_bad_tables_are_refused() -> None:
     a = OnlineLearner("actor_critic", seed=2)
     for o in _offsets(100):
