@@ -87,7 +87,11 @@ class ZenohSettings(BaseModel):
     def _readable_file(cls, value: Path | None) -> Path | None:
         if value is None:
             return None
-        if not value.is_file():
+        try:
+            is_file = value.is_file()
+        except OSError as exc:  # e.g. ENAMETOOLONG, EACCES on a parent: is_file re-raises
+            raise ValueError(f"file {str(value)!r} cannot be checked: {exc.strerror}") from None
+        if not is_file:
             raise ValueError(f"file {str(value)!r} does not exist or is not a file; fix the path")
         if not os.access(value, os.R_OK):
             raise ValueError(f"file {str(value)!r} is not readable by this user")
