@@ -8,9 +8,10 @@ field, what was found, and what is allowed.
 
 from __future__ import annotations
 
+import math
 import tomllib
-from collections.abc import Mapping
-from pathlib import Path
+from collections.abc import Iterator, Mapping
+from pathlib import Path, PurePath
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
@@ -31,12 +32,33 @@ def describe_validation_error(exc: ValidationError, source: str) -> str:
     return "\n".join(lines)
 
 
+def _unusable_values(value: Any, where: str) -> Iterator[str]:
+    """NaN/inf numbers and NUL characters: pydantic accepts them, no setting means them."""
+    if isinstance(value, BaseModel):
+        for name in type(value).model_fields:
+            yield from _unusable_values(getattr(value, name), f"{where}.{name}".lstrip("."))
+    elif isinstance(value, Mapping):
+        for key, item in value.items():
+            yield from _unusable_values(item, f"{where}.{key}".lstrip("."))
+    elif isinstance(value, list | tuple | set | frozenset):
+        for i, item in enumerate(value):
+            yield from _unusable_values(item, f"{where}.{i}".lstrip("."))
+    elif isinstance(value, float) and not math.isfinite(value):
+        yield f"{where}: must be a finite number (got {value!r})"
+    elif isinstance(value, str | PurePath) and "\x00" in str(value):
+        yield f"{where}: contains a NUL character (got {str(value)!r})"
+
+
 def validate(model: type[M], data: Mapping[str, Any], source: str = "config") -> M:
     """Build ``model`` from ``data`` or raise ``ConfigError`` naming every bad field."""
     try:
-        return model.model_validate(dict(data))
+        built = model.model_validate(dict(data))
     except ValidationError as exc:
         raise ConfigError(describe_validation_error(exc, source)) from None
+    problems = list(_unusable_values(built, ""))
+    if problems:
+        raise ConfigError("\n".join(f"{source}: {p}" for p in problems))
+    return built
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
@@ -52,6 +74,15 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
+    except ValueError:  # what tomllib lets through: int("9" * 5000) hits Python's limit
+        raise ConfigError(
+            f"config file {str(p)!r} holds an integer of more than 4300 digits; "
+            "no setting is that large: fix that value"
+        ) from None
+    except RecursionError:
+        raise ConfigError(
+            f"config file {str(p)!r} nests arrays or tables too deeply to be a config"
+        ) from None
 
 
 def env_overrides(environ: Mapping[str, str], prefix: str = "ALICE_") -> dict[str, Any]:
