@@ -139,6 +139,10 @@ class TaskGraph:
         self._save_names: set[str] = set()
         self._save_wanted = asyncio.Event()
         self._stop = asyncio.Event()
+        # The stage loops also end on this flag: on Python 3.11 ``asyncio.wait_for`` (inside
+        # ``Latest.wait_newer``) can swallow the task group's one cancellation when a value
+        # arrives at the same moment, and the loop would then run on for ever.
+        self._running = True
         self._pan_range = _step_range(settings.servo.limits.pan)
         self._tilt_range = _step_range(settings.servo.limits.tilt)
         self.server: UvicornApiServer | None = None
@@ -209,6 +213,7 @@ class TaskGraph:
 
     async def _stopper(self, server_task: asyncio.Task[None] | None) -> None:
         await self._stop.wait()
+        self._running = False
         self.notifier.stopping("parking the servos and saving the tables")
         self.loop_state.paused = True
         if self.server is not None and server_task is not None:
@@ -218,21 +223,25 @@ class TaskGraph:
 
     async def _shutdown(self) -> None:
         link = self.devices.link
+        log.info("shutdown: parking the servos")
         try:
             await asyncio.wait_for(link.park(ParkMode.PARK), self.settings.loop.park_timeout_s)
         except (TimeoutError, DeviceError) as exc:
             log.warning("servos not parked at shutdown: %s", exc or "no answer")
+        log.info("shutdown: finishing the coverage updates")
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self.updater.drain(), 1.0)
         await self.updater.aclose()
+        log.info("shutdown: saving %s", ", ".join(self.bank.known()))
         for name in self.bank.known():
             await self._save(name)
+        log.info("shutdown: closing telemetry and devices")
 
     # ------------------------------------------------------------------ stages
     async def _capture(self) -> None:
         camera, newest = self.devices.camera, self.frames.peek()
         after = 0 if newest is None else newest.value.seq
-        while True:
+        while self._running:
             try:
                 frame = await camera.wait_frame(after_seq=after, timeout_ms=1000)
             except DeviceError as exc:
@@ -243,7 +252,7 @@ class TaskGraph:
 
     async def _locate(self) -> None:
         seq = 0
-        while True:
+        while self._running:
             item = await self.frames.wait_newer(seq, timeout_s=_WAIT_S)
             if item is None:
                 continue
@@ -272,7 +281,7 @@ class TaskGraph:
 
     async def _control(self) -> None:
         seq = 0
-        while True:
+        while self._running:
             item = await self.targets.wait_newer(seq, timeout_s=_WAIT_S)
             if item is None:
                 continue
@@ -410,7 +419,7 @@ class TaskGraph:
         self._save_wanted.set()
 
     async def _saver(self) -> None:
-        while True:
+        while self._running:
             await self._save_wanted.wait()
             self._save_wanted.clear()
             names, self._save_names = self._save_names, set()
@@ -425,7 +434,7 @@ class TaskGraph:
     # ------------------------------------------------------------------ health
     async def _health(self) -> None:
         period_s = self.settings.loop.health_period_s
-        while True:
+        while self._running:
             health = self.robot.health()
             components = {
                 name: ComponentStatus(ok=c.ok, detail=c.detail, age_s=c.age_s)
@@ -512,6 +521,7 @@ async def run_daemon(
     finally:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.remove_signal_handler(sig)
+        log.info("shutdown: stopping the coverage worker")
         await pool.aclose()
         notifier.close()
     print("alice: stopped (servos parked, tables saved)", file=out, flush=True)

@@ -144,10 +144,25 @@ class Daemon:
     async def stop(self) -> int:
         assert self.proc is not None
         self.proc.send_signal(signal.SIGTERM)
-        async with asyncio.timeout(30):
-            code = await self.proc.wait()
-        await asyncio.gather(*self._readers)
+        try:
+            async with asyncio.timeout(30):
+                code = await self.proc.wait()
+        except TimeoutError:
+            self.proc.send_signal(signal.SIGUSR1)  # the daemon dumps every thread's stack
+            await asyncio.sleep(1.0)
+            self.proc.kill()
+            await self.proc.wait()
+            await self._drain()
+            dump = "".join(self.stderr[-80:])
+            raise AssertionError(f"no exit 30 s after SIGTERM:\n{dump}") from None
+        await self._drain()
         return code
+
+    async def _drain(self) -> None:
+        """Read the rest of the output; a leftover child holding the pipes must not hang us."""
+        _, pending = await asyncio.wait(self._readers, timeout=5)
+        for task in pending:
+            task.cancel()
 
     def kill(self) -> None:
         if self.proc is not None and self.proc.returncode is None:
@@ -170,6 +185,38 @@ def subscribe(zenoh_port: int, stream: Stream) -> Any:
 
 def states(stream: Stream) -> list[StateRecord]:
     return [StateRecord.model_validate_json(p) for _, p, _ in stream.of("state")]
+
+
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+async def steer_the_running_robot(http: httpx.AsyncClient, stream: Stream) -> None:
+    """The daemon's RobotControl behind the real API: each intent has its effect."""
+    episodes_before = len(stream.of("episode"))
+    assert (await http.post("/episode/end", headers=AUTH)).status_code == 202
+    await until(
+        lambda: any(
+            EpisodeRecord.model_validate_json(p).reason.startswith("operator")
+            for _, p, _ in stream.of("episode")[episodes_before:]
+        ),
+        5,
+        "the operator-ended episode",
+    )
+    patched = await http.patch("/params", json={"alpha": 0.2, "epsilon": 0.05}, headers=AUTH)
+    assert patched.status_code == 200 and patched.json()["alpha"] == 0.2
+    assert (await http.get("/params")).json()["epsilon"] == 0.05
+    bad = await http.patch("/params", json={"alpha": "0.2"}, headers=AUTH)
+    assert bad.status_code == 422 and "alpha" in bad.text
+    assert (await http.post("/servos/park", headers=AUTH)).status_code == 202
+    assert (await http.get("/status")).json()["servos_parked"] is True
+    assert (await http.post("/servos/centre", headers=AUTH)).status_code == 202
+    assert (await http.get("/status")).json()["servos_parked"] is False
+    locked = await http.post("/template/lock", headers=AUTH)
+    assert locked.status_code == 202 and locked.json()["w_px"] == 32
+    metrics = (await http.get("/metrics")).text
+    assert "alice_steps_total" in metrics and "alice_servo_missed_windows_total" in metrics
+    health = await http.get("/health")
+    assert health.status_code == 200 and health.json()["components"]["link"]["ok"]
 
 
 async def test_alice_run_end_to_end(tmp_path: Path) -> None:
@@ -239,12 +286,15 @@ async def test_alice_run_end_to_end(tmp_path: Path) -> None:
             assert seen_at - switched_at <= 0.2
             status = (await http.get("/status")).json()
             assert status["controller"] == "sarsa"
+            await steer_the_running_robot(http, stream)
         await asyncio.sleep(1.0)  # let sarsa take some steps
     finally:
         if session is not None:
             session.close()
-        code = await daemon.stop() if daemon.proc and daemon.proc.returncode is None else None
-        daemon.kill()
+        try:
+            code = await daemon.stop() if daemon.proc and daemon.proc.returncode is None else None
+        finally:
+            daemon.kill()
     assert code == 0, "".join(daemon.stderr[-30:])
     assert any("tables saved" in line for line in daemon.stdout)
 
@@ -265,8 +315,10 @@ async def test_alice_run_end_to_end(tmp_path: Path) -> None:
         await again.start()
         await asyncio.sleep(1.0)
     finally:
-        code = await again.stop()
-        again.kill()
+        try:
+            code = await again.stop()
+        finally:
+            again.kill()
     assert code == 0
     log = "".join(again.stderr)
     assert "loaded rf_q_learning tables" in log and "loaded sarsa tables" in log
