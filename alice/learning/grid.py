@@ -33,12 +33,16 @@ STATE_DIRECTION: IntArray = np.array(
 _COLUMN_ROW_WEIGHTS = np.array([1, 3], dtype=np.int64)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class Grid:
     """Half-sizes of the centre cell S4 along x and y, in processed-image pixels."""
 
     half_x_px: float
     half_y_px: float
+    half_px: FloatArray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "half_px", np.array([self.half_x_px, self.half_y_px]))
 
     @classmethod
     def from_params(cls, params: LearningParams) -> Grid:
@@ -51,7 +55,7 @@ class Grid:
 
         Per axis, (e > h) + (e ≥ −h) is 0 below, 1 inside, 2 beyond; state = col + 3·row.
         """
-        half = np.array([self.half_x_px, self.half_y_px])
+        half = self.half_px
         cell = (offset_px > half).astype(np.int64) + (offset_px >= -half)
         return np.asarray(cell @ _COLUMN_ROW_WEIGHTS)
 

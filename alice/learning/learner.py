@@ -84,6 +84,9 @@ class BatchLearner:
         self._a: IntArray = np.zeros(self.batch, dtype=np.int64)
         self._steps: IntArray = np.zeros(self.batch, dtype=np.int64)
         self._transitions = 0
+        self._longest_episode = 0  # max(episode_length), kept without a numpy call per step
+        self._no_end: BoolArray = np.zeros(self.batch, dtype=np.bool_)
+        self._no_end.flags.writeable = False
         self._configure(params)
 
     @property
@@ -126,7 +129,7 @@ class BatchLearner:
         """Observe perceived offsets (B, 2) (x right, y up), learn, and choose the moves."""
         s2 = self._grid.encode(offset_px)
         r = reward(offset_px, self._max_distance)
-        no_end = np.zeros(self.batch, dtype=np.bool_)
+        no_end = self._no_end
         if self._controller is None:  # classical tracking: the full offset, no learning
             moves = np.rint(offset_px).astype(np.int64)
             minus_one = np.full(self.batch, -1, dtype=np.int64)
@@ -150,8 +153,9 @@ class BatchLearner:
         self.episode_length += 1
         self._record(t, steps, u)
         p = self.params
-        if self.episode_length.max() < p.t_min:
-            return np.zeros(self.batch, dtype=np.bool_)  # no run can end yet: skip V(s), V(s')
+        self._longest_episode += 1
+        if self._longest_episode < p.t_min:
+            return self._no_end  # no run can end yet: skip V(s), V(s')
         v_s = self._controller.values(t.s)
         v_s2 = self._controller.values(t.s2)
         ended = episode_ends(self.episode_length, v_s, v_s2, p.t_min, p.t_max)
@@ -167,6 +171,7 @@ class BatchLearner:
         self._ethogram.clear(runs)
         self.episode_length[runs] = 0
         self.episodes_completed += runs
+        self._longest_episode = int(self.episode_length.max())
 
     def _record(self, t: Transition, steps: IntArray, u: FloatArray) -> None:
         """Offer the transition to the ethogram; its t column is the run's step count.

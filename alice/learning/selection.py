@@ -23,8 +23,8 @@ def kth_true(mask: BoolArray, k: IntArray) -> IntArray:
 
 
 def uniform_action(n_actions: int, u: FloatArray) -> IntArray:
-    """An action index in [0, n_actions), uniformly, chosen by ``u`` ∈ [0, 1)."""
-    return np.minimum((u * n_actions).astype(np.int64), n_actions - 1)
+    """An action index in [0, n_actions), uniformly, chosen by ``u`` ∈ [0, 1) (u·n < n)."""
+    return (u * n_actions).astype(np.int64)
 
 
 def greedy(values: FloatArray, u: FloatArray) -> IntArray:
@@ -34,7 +34,7 @@ def greedy(values: FloatArray, u: FloatArray) -> IntArray:
     n_ties = ties.sum(axis=0)
     several = np.flatnonzero(n_ties > 1)
     if several.size:
-        k = np.minimum((u[several] * n_ties[several]).astype(np.int64), n_ties[several] - 1)
+        k = (u[several] * n_ties[several]).astype(np.int64)  # u < 1, so k < n_ties
         chosen[several] = kth_true(ties[:, several], k)
     return chosen
 
