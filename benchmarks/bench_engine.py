@@ -108,27 +108,39 @@ def whole_table(repeats: int) -> None:
     specs = plan_table1(list(range(20)))
     steps = total_steps(specs)
     print(f"\n## 3. whole Table I: {len(specs)} runs, {steps:,} steps (median of {repeats})")
-    print("| what | jobs | wall s | M steps/s | M steps/s per core |")
-    print("|---|---:|---:|---:|---:|")
-    walls = [_timed(lambda: run_specs(specs, jobs=2))[0] for _ in range(repeats)]
-    wall = statistics.median(walls)
+    print("| what | jobs | wall s | CPU s (all processes) | M steps/s | M steps/s per CPU s |")
+    print("|---|---:|---:|---:|---:|---:|")
+    walls, cpus = [], []
+    for _ in range(repeats):
+        before = _cpu_with_children()
+        walls.append(_timed(lambda: run_specs(specs, jobs=2))[0])
+        cpus.append(_cpu_with_children() - before)
+    wall, cpu = statistics.median(walls), statistics.median(cpus)
     print(
-        f"| engine (run_specs) | 2 | {wall:.1f} | {steps / wall / 1e6:.2f}"
-        f" | {steps / wall / 2e6:.2f} |"
+        f"| engine (run_specs) | 2 | {wall:.1f} | {cpu:.1f} | {steps / wall / 1e6:.2f}"
+        f" | {steps / cpu / 1e6:.2f} |"
     )
+
+
+def _cpu_with_children() -> float:
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def whole_command() -> None:
     with tempfile.TemporaryDirectory() as out:
         cmd = [sys.executable, "-m", "alice", "experiment", "table1"]
         cmd += ["--seeds", "20", "--jobs", "2", "--out", out, "--quiet"]
+        before = _cpu_with_children()
         t = time.perf_counter()
         subprocess.run(cmd, check=True, capture_output=True)
         wall = time.perf_counter() - t
+        cpu = _cpu_with_children() - before
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     print(
         "| `alice experiment table1 --seeds 20 --jobs 2` (runs, claims, files, plots)"
-        f" | 2 | {wall:.1f} | — | — |"
+        f" | 2 | {wall:.1f} | {cpu:.1f} | — | — |"
     )
     print(f"\npeak resident memory of one process of that command: {peak_mb:.0f} MB")
 
