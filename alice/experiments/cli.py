@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import shlex
 import sys
 import time
@@ -64,7 +65,12 @@ def _positive_int(text: str) -> int:
 def _common(parser: argparse.ArgumentParser, default_seeds: int, default_out: str) -> None:
     parser.add_argument("--seeds", type=_positive_int, default=default_seeds, help="seeds per cell")
     parser.add_argument("--first-seed", type=int, default=0, help="seeds run first..first+N-1")
-    parser.add_argument("--jobs", type=_positive_int, default=1, help="worker processes")
+    parser.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=min(2, os.cpu_count() or 1),
+        help="worker processes (default: up to 2); results do not depend on it",
+    )
     parser.add_argument("--out", type=Path, default=Path(default_out), help="output directory")
     parser.add_argument("--config", type=Path, help="TOML file with a [learning] table")
     parser.add_argument(

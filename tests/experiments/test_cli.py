@@ -29,7 +29,7 @@ def _alice(*args: str) -> subprocess.CompletedProcess[str]:
 
 def test_table1_writes_its_outputs_and_repeats_exactly(tmp_path: Path) -> None:
     first, second = tmp_path / "a", tmp_path / "b"
-    run_a = _alice("table1", *QUICK, "--out", str(first))  # a real `alice` process
+    run_a = _alice("table1", *QUICK, "--out", str(first), "--jobs", "1")  # a real process
     assert run_a.returncode == 0, run_a.stderr
     assert main(["experiment", "table1", *QUICK, "--out", str(second), "--jobs", "2"]) == 0
     for name in ("results.json", "results.csv", "report.md", "table1.png", "error_1min.png"):
