@@ -69,8 +69,11 @@ class Latest(Generic[T]):
             remaining_s = deadline_s - loop.time()
             if remaining_s <= 0:
                 return None
+            # asyncio.timeout, not wait_for: on 3.11 wait_for can swallow a cancellation that
+            # lands as the inner wait completes, which hangs a TaskGroup's shutdown.
             try:
-                await asyncio.wait_for(written.wait(), remaining_s)
+                async with asyncio.timeout(remaining_s):
+                    await written.wait()
             except TimeoutError:
                 return None
         return self._item

@@ -84,3 +84,25 @@ async def test_manual_clock_sleep_until_waits_for_advance() -> None:
 def test_manual_clock_refuses_to_go_backwards() -> None:
     with pytest.raises(ValueError, match="backwards"):
         ManualClock().advance(-1.0)
+
+
+async def test_wait_newer_propagates_cancellation() -> None:
+    box: Latest[int] = Latest()
+    task = asyncio.create_task(box.wait_newer(after_seq=0, timeout_s=10.0))
+    await asyncio.sleep(0.01)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+
+
+async def test_cancellation_racing_a_write_is_not_swallowed() -> None:
+    # The write and the cancel land in the same loop iteration: the waiter must still end
+    # cancelled (a TaskGroup relies on it to shut down).
+    for _ in range(50):
+        box: Latest[int] = Latest()
+        task = asyncio.create_task(box.wait_newer(after_seq=0, timeout_s=10.0))
+        await asyncio.sleep(0)
+        box.put(1)
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
