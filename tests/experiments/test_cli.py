@@ -34,9 +34,9 @@ def test_table1_writes_its_outputs_and_repeats_exactly(tmp_path: Path) -> None:
     assert main(["experiment", "table1", *QUICK, "--out", str(second), "--jobs", "2"]) == 0
     for name in ("results.json", "results.csv", "report.md", "table1.png", "error_1min.png"):
         assert (first / name).stat().st_size > 0, name
+    # same command and seeds, other --jobs and process: the same file, byte for byte
+    assert (first / "results.json").read_bytes() == (second / "results.json").read_bytes()
     doc_a = json.loads((first / "results.json").read_text())
-    doc_b = json.loads((second / "results.json").read_text())
-    assert doc_a["runs"] == doc_b["runs"]
     run = doc_a["runs"][0]
     assert {"algorithm", "column", "seed", "rms_px", "rms_euclid_px"} <= set(run)
     assert {r["algorithm"] for r in doc_a["runs"]} == {"classical", "rf_q_learning"}
