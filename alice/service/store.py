@@ -22,12 +22,15 @@ loop call them through ``asyncio.to_thread``.
 
 from __future__ import annotations
 
+import io
 import json
 import logging
+import math
 import os
 import re
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -43,6 +46,7 @@ log = logging.getLogger(__name__)
 SCHEMA_VERSION = 1
 META_KEY = "meta"
 MAX_FILE_BYTES = 64 * 1024 * 1024
+_ZIP_STARTS = (b"PK\x03\x04", b"PK\x05\x06")  # a local file header, or an empty archive
 _NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
 _NUMERIC_KINDS = frozenset("biuf")
 # numpy's stub types every keyword as its ``allow_pickle: bool``; the members are arrays.
@@ -144,6 +148,8 @@ def _parse_meta(raw: npt.NDArray[Any], algorithm: str) -> dict[str, Any]:
         meta = json.loads(str(raw[()]))
     except json.JSONDecodeError as exc:
         raise InvalidTablesError(f"metadata is not valid JSON ({exc})") from None
+    except RecursionError:
+        raise InvalidTablesError("metadata is JSON nested too deeply to be ours") from None
     if not isinstance(meta, dict):
         raise InvalidTablesError("metadata is not a JSON object")
     if meta.get("schema_version") != SCHEMA_VERSION:
@@ -159,9 +165,45 @@ def _parse_meta(raw: npt.NDArray[Any], algorithm: str) -> dict[str, Any]:
         value = meta.get(key)
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             raise InvalidTablesError(f"{key} must be a non-negative integer, found {value!r}")
-    if not isinstance(meta.get("tables"), dict) or not isinstance(meta.get("extra", {}), dict):
+    extra = meta.get("extra", {})
+    if not isinstance(meta.get("tables"), dict) or not isinstance(extra, dict):
         raise InvalidTablesError("metadata lacks the 'tables' / 'extra' objects")
+    if not all(isinstance(v, str | int | float | bool) for v in extra.values()):
+        raise InvalidTablesError("metadata 'extra' holds values that are not text or numbers")
     return meta
+
+
+def _check_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> None:
+    """Refuse what ``np.load`` would trip over, before it decompresses or allocates anything:
+    encryption, exotic compression, and a ``.npy`` header whose shape needs more bytes than
+    the member holds (a tiny file declaring a terabyte array). ``ValueError`` says which."""
+    name = info.filename
+    if info.flag_bits & 0x1:
+        raise ValueError(f"member {name!r} is encrypted")
+    if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+        raise ValueError(f"member {name!r} uses compression method {info.compress_type}")
+    if not name.endswith(".npy"):
+        raise ValueError(f"member {name!r} is not a .npy array")
+    with archive.open(info) as member:
+        magic = member.read(len(np.lib.format.MAGIC_PREFIX) + 2)
+        if not magic.startswith(np.lib.format.MAGIC_PREFIX):
+            return  # np.load hands such a member over as raw bytes: non-numeric, refused later
+        version = (magic[-2], magic[-1])
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(member)
+        elif version == (2, 0):
+            shape, _, dtype = np.lib.format.read_array_header_2_0(member)
+        else:
+            raise ValueError(f"member {name!r} is .npy version {version}, not 1.0/2.0")
+        data_bytes = info.file_size - member.tell()
+    if dtype.hasobject:
+        raise ValueError(f"member {name!r} holds Python objects")
+    declared_bytes = math.prod(shape) * dtype.itemsize
+    if declared_bytes != data_bytes:
+        raise ValueError(
+            f"member {name!r} declares {dtype}{list(shape)} ({declared_bytes} bytes) "
+            f"but holds {data_bytes} bytes"
+        )
 
 
 def _check_expected(
@@ -186,19 +228,29 @@ def read_tables(
 ) -> LearnedTables:
     """Read and validate one file; raise :class:`InvalidTablesError` if it is not valid.
 
-    ``OSError`` (cannot open, permissions, I/O error) propagates unchanged.
+    ``OSError`` (cannot open, permissions, I/O error) propagates unchanged. The file is read
+    once and parsed in memory, so an ``OSError`` is about the file, never about its content
+    (a corrupt zip directory makes ``zipfile`` seek before the start: EINVAL on a real file).
     """
     size_bytes = path.stat().st_size
     if size_bytes > MAX_FILE_BYTES:
         raise InvalidTablesError(f"file is {size_bytes} bytes, more than {MAX_FILE_BYTES}")
+    with path.open("rb") as file:
+        data = file.read(MAX_FILE_BYTES + 1)
+    if len(data) > MAX_FILE_BYTES:
+        raise InvalidTablesError(f"file is more than {MAX_FILE_BYTES} bytes")
     try:
-        with zipfile.ZipFile(path) as archive:
+        if data[:4] not in _ZIP_STARTS:  # np.load picks its reader by these bytes
+            raise ValueError("it does not start as a zip archive")
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
             unpacked_bytes = sum(info.file_size for info in archive.infolist())
-        if unpacked_bytes > MAX_FILE_BYTES:
-            raise InvalidTablesError(f"unpacks to {unpacked_bytes} bytes, more than the limit")
-        with np.load(path, allow_pickle=False) as npz:
+            if unpacked_bytes > MAX_FILE_BYTES:
+                raise InvalidTablesError(f"unpacks to {unpacked_bytes} bytes, more than the limit")
+            for info in archive.infolist():
+                _check_member(archive, info)
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             members = {name: np.asarray(npz[name]) for name in npz.files}
-    except (zipfile.BadZipFile, ValueError, EOFError, KeyError) as exc:
+    except (zipfile.BadZipFile, ValueError, EOFError, KeyError, zlib.error) as exc:
         if isinstance(exc, InvalidTablesError):
             raise
         raise InvalidTablesError(f"not a readable table archive ({exc})") from None
