@@ -90,6 +90,30 @@ def test_episodes_end_at_t_max_and_hand_out_every_fifth_transition() -> None:
     assert learner.episode_length[0] == 0
 
 
+def test_bernoulli_and_first_n_ethograms_are_per_run_and_batch_independent() -> None:
+    params = LearningParams(t_min=400, t_max=400, ethogram="bernoulli", ethogram_p=0.2)
+    offsets = _offsets(401, 3, seed=2)
+    alone = BatchLearner([A.RF_Q_LEARNING], params, [9])
+    crowd = BatchLearner([A.RF_Q_LEARNING] * 3, params, [1, 9, 2])
+    for o in offsets:
+        alone.step(o[:1])
+        crowd.step(o)
+    mine = alone.take_coverage_request(0)
+    same = crowd.take_coverage_request(1)
+    other = crowd.take_coverage_request(0)
+    assert mine is not None and same is not None and other is not None
+    assert np.array_equal(mine.rows, same.rows)  # its own stream, whoever shares the batch
+    assert not np.array_equal(mine.rows, other.rows)
+    assert 0.14 < mine.rows.shape[0] / 400 < 0.26  # ≈ p of the 400 transitions
+    first = BatchLearner(
+        [A.RF_SARSA], LearningParams(t_min=50, t_max=50, ethogram="first_n", ethogram_n=7), [0]
+    )
+    for o in _offsets(51, 1):
+        first.step(o)
+    request = first.take_coverage_request(0)
+    assert request is not None and request.rows[:, 0].tolist() == [1, 2, 3, 4, 5, 6, 7]
+
+
 def test_coverage_request_follows_the_parameters() -> None:
     params = LearningParams(t_min=10, t_max=10, nu_variant="inclusion", probes="state_action")
     learner = BatchLearner([A.RF_Q_LEARNING], params, [0])
