@@ -31,11 +31,12 @@ def greedy(values: FloatArray, u: FloatArray) -> IntArray:
     """argmax of each column of ``values`` (A, B); ties broken uniformly at random by ``u``."""
     ties = values == values.max(axis=0)
     chosen = np.asarray(ties.argmax(axis=0), dtype=np.int64)
+    if np.count_nonzero(ties) == ties.shape[1]:  # one maximum per column: no ties anywhere
+        return chosen
     n_ties = ties.sum(axis=0)
     several = np.flatnonzero(n_ties > 1)
-    if several.size:
-        k = (u[several] * n_ties[several]).astype(np.int64)  # u < 1, so k < n_ties
-        chosen[several] = kth_true(ties[:, several], k)
+    k = (u[several] * n_ties[several]).astype(np.int64)  # u < 1, so k < n_ties
+    chosen[several] = kth_true(ties[:, several], k)
     return chosen
 
 
@@ -43,11 +44,8 @@ def epsilon_greedy(
     values: FloatArray, epsilon: float, u_explore: FloatArray, u_pick: FloatArray
 ) -> IntArray:
     """With probability ε a uniformly random action, else greedy (random ties)."""
-    chosen = greedy(values, u_pick)
     explore = u_explore < epsilon
-    if explore.any():
-        chosen = np.where(explore, uniform_action(values.shape[0], u_pick), chosen)
-    return chosen
+    return np.where(explore, uniform_action(values.shape[0], u_pick), greedy(values, u_pick))
 
 
 def softmax_probabilities(preferences: FloatArray) -> FloatArray:
