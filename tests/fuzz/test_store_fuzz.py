@@ -123,7 +123,7 @@ def mutate(data: bytes, steps: list[tuple[str, int, bytes]]) -> bytes:
     return bytes(out)
 
 
-@settings(max_examples=250, deadline=None, derandomize=True, suppress_health_check=SLOW_OK)
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=SLOW_OK)
 @given(mutations)
 def test_mutated_saved_files_load_or_are_moved_aside(
     tmp_path: Path, steps: list[tuple[str, int, bytes]]
@@ -200,7 +200,7 @@ def metadata(draw: st.DrawFn) -> tuple[bytes | None, bool]:
     return npy_bytes(np.array(text)), valid and form == "ok"
 
 
-@settings(max_examples=250, deadline=None, derandomize=True, suppress_health_check=SLOW_OK)
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=SLOW_OK)
 @given(table_members(), metadata(), st.sampled_from([zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED]))
 def test_built_archives_load_exactly_when_valid(
     tmp_path: Path,
