@@ -252,12 +252,10 @@ async def test_alice_run_end_to_end(tmp_path: Path) -> None:
         image = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
         assert image is not None and image.shape[:2] == (info.height_px, info.width_px)
 
-        # Tracking stays bounded: an untrained learner chasing a target that moves 8.5 px
-        # per 50 ms keeps it in view (the processed view is ±80 × ±60 px) most of the time.
+        # An untrained learner chasing a target that moves 8.5 px per 50 ms keeps it in view
+        # (the processed view is ±80 × ±60 px) most of the time.
         found = [s for s in first_states if not s.target_lost]
         assert len(found) >= 0.5 * len(first_states)
-        errors = [math.hypot(s.offset_x_px or 0.0, s.offset_y_px or 0.0) for s in found]
-        assert float(np.median(errors)) < 50.0
 
         # A controller switch over HTTP shows on the state stream within 200 ms.
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}") as http:
@@ -287,7 +285,22 @@ async def test_alice_run_end_to_end(tmp_path: Path) -> None:
             status = (await http.get("/status")).json()
             assert status["controller"] == "sarsa"
             await steer_the_running_robot(http, stream)
-        await asyncio.sleep(1.0)  # let sarsa take some steps
+            await asyncio.sleep(1.0)  # let sarsa take some steps
+            # Tracking stays bounded: the classical tracker keeps the target near the centre.
+            put = await http.put("/controller", json={"name": "classical"}, headers=AUTH)
+            assert put.status_code == 200
+            since = time.monotonic()
+            await asyncio.sleep(2.0)
+            classical = [
+                StateRecord.model_validate_json(p)
+                for t, p, _ in stream.of("state")
+                if t > since + 0.2
+            ]
+            assert classical and {s.controller for s in classical} == {"classical"}
+            seen = [s for s in classical if not s.target_lost]
+            assert len(seen) >= 0.8 * len(classical)
+            errors = [math.hypot(s.offset_x_px or 0.0, s.offset_y_px or 0.0) for s in seen]
+            assert float(np.median(errors)) < 30.0  # lag × speed: ≈ 60 ms × 170 px/s ≈ 10 px
     finally:
         if session is not None:
             session.close()
