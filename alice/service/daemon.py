@@ -28,7 +28,7 @@ import socket
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict
 from typing import TextIO
 
 from alice.clock import MonotonicClock
@@ -42,19 +42,14 @@ from alice.service.controller_bank import ControllerBank, FinishedEpisode
 from alice.service.coverage import CoverageOutcome, CoverageUpdater, ProcessCoveragePool
 from alice.service.notify import SystemdNotifier, WatchdogPinger, watchdog_interval_s
 from alice.service.pose_history import PoseHistory
+from alice.service.records import StepTiming, episode_record, health_record, state_record
 from alice.service.robot import LoopState, Robot, RobotParts, percentile
 from alice.service.settings import AliceSettings
 from alice.service.store import LoadStatus, NpzTableStore
 from alice.service.target_stage import TargetStage
 from alice.service.telemetry import TelemetrySink, telemetry_sink
 from alice.service.telemetry_frames import FrameAnnotations
-from alice.service.telemetry_schema import (
-    ComponentStatus,
-    EpisodeRecord,
-    HealthRecord,
-    LoopTiming,
-    StateRecord,
-)
+from alice.service.telemetry_schema import ComponentStatus, HealthRecord
 from alice.servo.limits import ServoLimits, us_to_steps
 from alice.servo.protocol import Channel, ParkMode
 from alice.servo.scheduler import CycleReport, ServoScheduler
@@ -66,17 +61,6 @@ _WAIT_S = 0.5  # how long a stage waits for input before looking around again
 
 class _StopRequestedError(Exception):
     """Raised inside the task group to end it (a signal arrived)."""
-
-
-@dataclass(slots=True)
-class _Timing:
-    """The newest per-step timings, for the state record."""
-
-    locate_ms: float | None = None
-    decide_ms: float | None = None
-    lateness_ms: float | None = None
-    frame_to_command_ms: float | None = None
-    command_capture_t_s: float | None = None  # capture time of the newest unsent setpoint
 
 
 def _step_range(limits: ServoLimits) -> tuple[float, float]:
@@ -103,7 +87,7 @@ class TaskGraph:
         self.frames: Latest[Frame] = Latest(self.clock)
         self.targets: Latest[Target] = Latest(self.clock)
         self.loop_state = LoopState()
-        self.timing = _Timing()
+        self.timing = StepTiming()
         self.poses = PoseHistory()
         self._pose_seq = 0
         self.bank = ControllerBank(settings.learning, settings.loop.seed, settings.loop.controller)
@@ -294,19 +278,19 @@ class TaskGraph:
         """One control step on a fresh target: learn, choose, command the servos."""
         state = self.loop_state
         state.target_lost, state.target_t_s = target.lost, target.t_s
+        state.offset_px = target.offset_px
         frame_age_s = self.clock.now_s() - target.t_s
         if frame_age_s > self.settings.loop.max_target_age_ms / 1e3:
             return  # old news: the scheduler holds once the last setpoint goes stale
         if state.paused or target.lost or self.clock.now_s() < state.hold_until_s:
-            self._publish_state(target, frame_age_s)
+            self._publish_state(frame_age_s)
             return
         t0 = time.perf_counter()
         decision = self.bank.step(target.offset_px)
         self.timing.decide_ms = (time.perf_counter() - t0) * 1e3
         state.state, state.action, state.reward = decision.state, decision.steps, decision.reward
-        state.offset_px = target.offset_px
         self._command(decision.move, target)
-        self._publish_state(target, frame_age_s)
+        self._publish_state(frame_age_s)
 
     def _command(self, move: tuple[int, int], target: Target) -> None:
         """Post pose-at-capture + move (servo steps) as setpoints, stamped at capture."""
@@ -346,35 +330,9 @@ class TaskGraph:
             self.loop_state.frame_to_command_ms.append(latency_ms)
             self.timing.command_capture_t_s = None
 
-    def _publish_state(self, target: Target, frame_age_s: float) -> None:
-        learner, state, timing = self.bank.learner, self.loop_state, self.timing
-        pan, tilt = self.robot.servo_steps()
-        ex, ey = target.offset_px
-        self.telemetry.publish_state(
-            StateRecord(
-                t_s=self.clock.now_s(),
-                controller=self.bank.active,
-                episode=learner.episode_index,
-                episode_steps=self.bank.episode_steps(),
-                state=state.state,
-                action=state.action,
-                reward=state.reward,
-                offset_x_px=ex,
-                offset_y_px=ey,
-                target_lost=target.lost,
-                pan_steps=pan,
-                tilt_steps=tilt,
-                alpha_eff=learner.alpha_eff,
-                nu_bar=learner.nu_bar,
-                timing=LoopTiming(
-                    cycle_lateness_ms=timing.lateness_ms,
-                    locate_ms=timing.locate_ms,
-                    decide_ms=timing.decide_ms,
-                    frame_age_ms=frame_age_s * 1e3,
-                    frame_to_command_ms=timing.frame_to_command_ms,
-                ),
-            )
-        )
+    def _publish_state(self, frame_age_s: float) -> None:
+        record = state_record(self.clock.now_s(), self.robot.status(), self.timing, frame_age_s)
+        self.telemetry.publish_state(record)
 
     # ------------------------------------------------------------------ episodes
     def _episode_finished(self, finished: FinishedEpisode) -> None:
@@ -399,19 +357,7 @@ class TaskGraph:
         self._want_save(finished.controller)
 
     def _publish_episode(self, finished: FinishedEpisode, nu_bar: float, note: str) -> None:
-        self.telemetry.publish_episode(
-            EpisodeRecord(
-                t_s=self.clock.now_s(),
-                controller=finished.controller,
-                episode=finished.episode,
-                length_steps=finished.length_steps,
-                mean_reward=finished.mean_reward,
-                nu_bar=nu_bar,
-                alpha_eff=finished.alpha_eff,
-                rms_error_px=finished.rms_error_px,
-                reason=finished.reason + note,
-            )
-        )
+        self.telemetry.publish_episode(episode_record(self.clock.now_s(), finished, nu_bar, note))
 
     # ------------------------------------------------------------------ persistence
     def _want_save(self, name: str) -> None:
@@ -433,40 +379,36 @@ class TaskGraph:
 
     # ------------------------------------------------------------------ health
     async def _health(self) -> None:
-        period_s = self.settings.loop.health_period_s
         while self._running:
-            health = self.robot.health()
-            components = {
-                name: ComponentStatus(ok=c.ok, detail=c.detail, age_s=c.age_s)
-                for name, c in health.components.items()
-            }
-            components["servo"] = ComponentStatus(
-                ok=components["servo"].ok,
-                detail=components["servo"].detail,
-                counters={k: float(v) for k, v in self.scheduler.stats.snapshot().items()},
-            )
-            f2c = percentile(self.loop_state.frame_to_command_ms, 99)
-            components["control"] = ComponentStatus(
-                ok=not self.loop_state.paused,
-                detail="parked" if self.loop_state.paused else self.bank.active,
-                counters={
-                    "steps": float(self.bank.steps_total),
-                    **({"frame_to_command_p99_ms": f2c} if f2c is not None else {}),
-                },
-            )
-            self.telemetry.publish_health(
-                HealthRecord(
-                    t_s=self.clock.now_s(),
-                    ok=health.ok,
-                    uptime_s=self.robot.status().uptime_s,
-                    components=components,
-                )
-            )
+            self.telemetry.publish_health(self._health_record())
             self.notifier.status(
                 f"{self.bank.active}: {self.bank.steps_total} steps, "
                 f"{self.loop_state.episodes_finished} episodes"
             )
-            await asyncio.sleep(period_s)
+            await asyncio.sleep(self.settings.loop.health_period_s)
+
+    def _health_record(self) -> HealthRecord:
+        state = self.loop_state
+        f2c = percentile(state.frame_to_command_ms, 99)
+        control = ComponentStatus(
+            ok=not state.paused,
+            detail="parked" if state.paused else self.bank.active,
+            counters={
+                "steps": float(self.bank.steps_total),
+                "episodes": float(state.episodes_finished),
+                **({"frame_to_command_p99_ms": f2c} if f2c is not None else {}),
+            },
+        )
+        link = self.devices.link.stats
+        counters = {
+            "servo": {k: float(v) for k, v in self.scheduler.stats.snapshot().items()},
+            "link": {k: float(v) for k, v in asdict(link).items() if isinstance(v, int | float)},
+            "coverage": {s.name.lower(): float(n) for s, n in self.updater.counts.items()},
+        }
+        uptime_s = self.robot.status().uptime_s
+        return health_record(
+            self.clock.now_s(), self.robot.health(), uptime_s, counters, {"control": control}
+        )
 
 
 def describe(graph: TaskGraph, settings: AliceSettings) -> str:

@@ -1,0 +1,86 @@
+"""The daemon's telemetry records, built from the snapshots its stages already keep.
+
+Pure functions: the API's ``Status`` and ``Health`` snapshots plus a few loop timings go in,
+the documented ``StateRecord`` / ``EpisodeRecord`` / ``HealthRecord`` come out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from alice.service.control import Health, Status
+from alice.service.controller_bank import FinishedEpisode
+from alice.service.telemetry_schema import (
+    ComponentStatus,
+    EpisodeRecord,
+    HealthRecord,
+    LoopTiming,
+    StateRecord,
+)
+
+
+@dataclass(slots=True)
+class StepTiming:
+    """The newest per-step timings of the loop (ms), for the state record."""
+
+    locate_ms: float | None = None
+    decide_ms: float | None = None
+    lateness_ms: float | None = None
+    frame_to_command_ms: float | None = None
+    command_capture_t_s: float | None = None  # capture time of the newest unsent setpoint
+
+
+def state_record(
+    now_s: float, status: Status, timing: StepTiming, frame_age_s: float
+) -> StateRecord:
+    """One control step as published on ``alice/<id>/state``."""
+    fields = status.model_dump(
+        exclude={"servos_parked", "template_set", "frame_width_px", "frame_height_px"}
+    )
+    return StateRecord(
+        **fields,
+        t_s=now_s,
+        timing=LoopTiming(
+            cycle_lateness_ms=timing.lateness_ms,
+            locate_ms=timing.locate_ms,
+            decide_ms=timing.decide_ms,
+            frame_age_ms=frame_age_s * 1e3,
+            frame_to_command_ms=timing.frame_to_command_ms,
+        ),
+    )
+
+
+def episode_record(
+    now_s: float, finished: FinishedEpisode, nu_bar: float, note: str = ""
+) -> EpisodeRecord:
+    """A finished episode, with the ν̄ its ethogram gave (or the one kept, see ``note``)."""
+    return EpisodeRecord(
+        t_s=now_s,
+        controller=finished.controller,
+        episode=finished.episode,
+        length_steps=finished.length_steps,
+        mean_reward=finished.mean_reward,
+        nu_bar=nu_bar,
+        alpha_eff=finished.alpha_eff,
+        rms_error_px=finished.rms_error_px,
+        reason=finished.reason + note,
+    )
+
+
+def health_record(
+    now_s: float,
+    health: Health,
+    uptime_s: float,
+    counters: Mapping[str, Mapping[str, float]],
+    extra: Mapping[str, ComponentStatus],
+) -> HealthRecord:
+    """The API's health snapshot plus per-component counters and extra components."""
+    components = {
+        name: ComponentStatus(
+            ok=c.ok, detail=c.detail, age_s=c.age_s, counters=dict(counters.get(name, {}))
+        )
+        for name, c in health.components.items()
+    }
+    components.update(extra)
+    return HealthRecord(t_s=now_s, ok=health.ok, uptime_s=uptime_s, components=components)
