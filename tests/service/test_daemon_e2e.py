@@ -211,8 +211,6 @@ async def steer_the_running_robot(http: httpx.AsyncClient, stream: Stream) -> No
     assert (await http.get("/status")).json()["servos_parked"] is True
     assert (await http.post("/servos/centre", headers=AUTH)).status_code == 202
     assert (await http.get("/status")).json()["servos_parked"] is False
-    locked = await http.post("/template/lock", headers=AUTH)
-    assert locked.status_code == 202 and locked.json()["w_px"] == 32
     metrics = (await http.get("/metrics")).text
     assert "alice_steps_total" in metrics and "alice_servo_missed_windows_total" in metrics
     health = await http.get("/health")
@@ -290,17 +288,20 @@ async def test_alice_run_end_to_end(tmp_path: Path) -> None:
             put = await http.put("/controller", json={"name": "classical"}, headers=AUTH)
             assert put.status_code == 200
             since = time.monotonic()
-            await asyncio.sleep(2.0)
+            await asyncio.sleep(2.5)  # the first second: the centring hold and catching up
             classical = [
                 StateRecord.model_validate_json(p)
                 for t, p, _ in stream.of("state")
-                if t > since + 0.2
+                if t > since + 1.0
             ]
             assert classical and {s.controller for s in classical} == {"classical"}
             seen = [s for s in classical if not s.target_lost]
             assert len(seen) >= 0.8 * len(classical)
             errors = [math.hypot(s.offset_x_px or 0.0, s.offset_y_px or 0.0) for s in seen]
             assert float(np.median(errors)) < 30.0  # lag × speed: ≈ 60 ms × 170 px/s ≈ 10 px
+            # Lock on to whatever is at the centre now (last: it may not be the insulator).
+            locked = await http.post("/template/lock", headers=AUTH)
+            assert locked.status_code == 202 and locked.json()["w_px"] == 32
     finally:
         if session is not None:
             session.close()
