@@ -99,7 +99,15 @@ def claim_rows(claims: Sequence[ClaimResult]) -> list[dict[str, Any]]:
                 "p_value": w.p_value,
                 "test": "paired t (one-sided)" if w.paired else "Welch t (one-sided)",
                 "n_seeds": c.n_seeds,
-                "comparisons": len(c.results),
+                "comparisons": [
+                    {
+                        "comparison": describe(r),
+                        "gap_px": r.diff_px,
+                        "p_value": r.p_value,
+                        "supports": r.significant,
+                    }
+                    for r in c.results
+                ],
             }
         )
     return rows
