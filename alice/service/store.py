@@ -250,7 +250,14 @@ def read_tables(
                 _check_member(archive, info)
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
             members = {name: np.asarray(npz[name]) for name in npz.files}
-    except (zipfile.BadZipFile, ValueError, EOFError, KeyError, zlib.error) as exc:
+    except (
+        zipfile.BadZipFile,
+        ValueError,
+        EOFError,
+        KeyError,
+        NotImplementedError,
+        zlib.error,
+    ) as exc:
         if isinstance(exc, InvalidTablesError):
             raise
         raise InvalidTablesError(f"not a readable table archive ({exc})") from None

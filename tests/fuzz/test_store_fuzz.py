@@ -252,6 +252,7 @@ def with_flags(data: bytes, compress_type: int | None = None, encrypted: bool = 
         ("bad-deflate", "not a readable table archive"),  # zlib.error
         ("nested-extra", "'extra' holds values that are not text or numbers"),  # accepted
         ("directory-offset", "not a readable table archive"),  # OSError: file "unreadable"
+        ("zip-version-7.5", "zip file version 7.5"),  # NotImplementedError (found by atheris)
     ],
 )
 def test_files_that_crashed_the_loader_are_rejected(tmp_path: Path, kind: str, reason: str) -> None:
@@ -274,6 +275,11 @@ def test_files_that_crashed_the_loader_are_rejected(tmp_path: Path, kind: str, r
         raw = bytearray(archive(members, zipfile.ZIP_DEFLATED))
         start = raw.find(b"meta.npy") + len(b"meta.npy")
         raw[start + 5 : start + 40] = b"\xff" * 35
+        data = bytes(raw)
+    elif kind == "zip-version-7.5":
+        raw = bytearray(archive(members))
+        central = raw.find(b"PK\x01\x02")
+        raw[central + 6] = 75  # "version needed to extract" of the first member: 7.5
         data = bytes(raw)
     elif kind == "directory-offset":
         raw = bytearray(archive(members))
