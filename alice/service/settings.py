@@ -2,8 +2,9 @@
 
 Sources, later ones winning: the defaults below, a TOML file (``alice run --config FILE``),
 then ``ALICE_<SECTION>__<KEY>=value`` environment variables (``ALICE_API__PORT=8081``,
-``ALICE_TELEMETRY__ZENOH__MODE=client``). Variables without a ``__`` section separator
-(``ALICE_API_TOKEN``) are not settings and are left to the stage that reads them.
+``ALICE_TELEMETRY__ZENOH__LISTEN='["tcp/127.0.0.1:7447"]'``: lists and tables as JSON).
+Variables without a ``__`` section separator (``ALICE_API_TOKEN``) are not settings and are
+left to the stage that reads them.
 
 With nothing configured the daemon runs on the embedded simulation: ``[devices] camera =
 "sim"`` and ``pic = "sim"`` (a ``SimCamera`` and a ``VirtualPic`` behind a pseudo-terminal).
@@ -11,6 +12,7 @@ With nothing configured the daemon runs on the embedded simulation: ``[devices] 
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -147,9 +149,22 @@ class AliceSettings(BaseModel):
         return self.model_copy(update={"devices": devices})
 
 
+def _decoded(value: Any) -> Any:
+    """A JSON list or table written in a variable (``'["tcp/127.0.0.1:7447"]'``) → its value."""
+    if isinstance(value, dict):
+        return {k: _decoded(v) for k, v in value.items()}
+    if isinstance(value, str) and value.lstrip()[:1] in ("[", "{"):
+        try:
+            return json.loads(value)
+        except json.JSONDecodeError:
+            return value  # the model will say what it expected
+    return value
+
+
 def settings_data(environ: Mapping[str, str]) -> dict[str, Any]:
-    """The ``ALICE_<SECTION>__<KEY>`` variables as nested tables (other ALICE_ names dropped)."""
-    return {k: v for k, v in env_overrides(environ).items() if isinstance(v, dict)}
+    """The ``ALICE_<SECTION>__<KEY>`` variables as nested tables (other ALICE_ names dropped);
+    values are strings for the models to convert, except JSON lists and tables."""
+    return {k: _decoded(v) for k, v in env_overrides(environ).items() if isinstance(v, dict)}
 
 
 def load_settings(

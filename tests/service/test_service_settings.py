@@ -69,6 +69,13 @@ def test_decimation_must_divide_the_simulated_frame(tmp_path: Path) -> None:
         load_settings(config, environ={})
 
 
+def test_environment_lists_are_json() -> None:
+    env = {"ALICE_TELEMETRY__ZENOH__LISTEN": '["tcp/127.0.0.1:17447"]'}
+    assert load_settings(environ=env).telemetry.zenoh.listen == ["tcp/127.0.0.1:17447"]
+    with pytest.raises(ConfigError, match=r"telemetry\.zenoh\.listen"):
+        load_settings(environ={"ALICE_TELEMETRY__ZENOH__LISTEN": "[not json"})
+
+
 def test_environment_values_are_validated_too() -> None:
     with pytest.raises(ConfigError, match=r"api\.port"):
         load_settings(environ={"ALICE_API__PORT": "eighty"})
