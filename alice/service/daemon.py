@@ -57,6 +57,8 @@ from alice.servo.scheduler import CycleReport, ServoScheduler
 log = logging.getLogger(__name__)
 
 _WAIT_S = 0.5  # how long a stage waits for input before looking around again
+_ERROR_PAUSE_S = 0.1
+_WARN_EVERY_S = 10.0
 
 
 class _StopRequestedError(Exception):
@@ -127,6 +129,7 @@ class TaskGraph:
         # ``Latest.wait_newer``) can swallow the task group's one cancellation when a value
         # arrives at the same moment, and the loop would then run on for ever.
         self._running = True
+        self._warned: dict[str, tuple[str, float]] = {}
         self._pan_range = _step_range(settings.servo.limits.pan)
         self._tilt_range = _step_range(settings.servo.limits.tilt)
         self.server: UvicornApiServer | None = None
@@ -221,6 +224,14 @@ class TaskGraph:
             await self._save(name)
         log.info("shutdown: closing telemetry and devices")
 
+    def _warn(self, stage: str, message: str) -> None:
+        """Log a stage's fault once per message, then at most every ``_WARN_EVERY_S``."""
+        now_s = self.clock.now_s()
+        last = self._warned.get(stage)
+        if last is None or last[0] != message or now_s - last[1] >= _WARN_EVERY_S:
+            log.warning("%s: %s", stage, message)
+            self._warned[stage] = (message, now_s)
+
     # ------------------------------------------------------------------ stages
     async def _capture(self) -> None:
         camera, newest = self.devices.camera, self.frames.peek()
@@ -229,7 +240,8 @@ class TaskGraph:
             try:
                 frame = await camera.wait_frame(after_seq=after, timeout_ms=1000)
             except DeviceError as exc:
-                log.warning("camera: %s", exc)
+                self._warn("camera", str(exc))
+                await asyncio.sleep(_ERROR_PAUSE_S)  # a closed camera raises at once
                 continue
             after = frame.seq
             self.frames.put(frame, frame.t_s)
@@ -244,8 +256,8 @@ class TaskGraph:
             t0 = time.perf_counter()
             try:
                 target = await asyncio.to_thread(self.target.locate, frame)
-            except AliceError as exc:
-                log.warning("locator: %s", exc)
+            except Exception as exc:  # a locator fault skips this frame, never the stage
+                self._warn("locator", f"{type(exc).__name__}: {exc}")
                 continue
             self.timing.locate_ms = (time.perf_counter() - t0) * 1e3
             self._offer_frame(frame, target)
@@ -270,7 +282,10 @@ class TaskGraph:
             if item is None:
                 continue
             seq = item.seq
-            self._act(item.value)
+            try:
+                self._act(item.value)
+            except AliceError as exc:  # e.g. a non-finite offset: skip the step, keep going
+                self._warn("control", str(exc))
             while (finished := self.bank.take_finished()) is not None:
                 self._episode_finished(finished)
 

@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from alice.clock import Clock
+from alice.errors import AliceError
 from alice.latest import Latest
 from alice.messages import Frame
 from alice.service.control import (
@@ -274,7 +275,10 @@ class Robot:
             "t_min": params.t_min_steps,
             "t_max": params.t_max_steps,
         }
-        p.bank.set_params(changes)
+        try:
+            p.bank.set_params(changes)
+        except AliceError as exc:
+            raise ControlRejectedError(str(exc)) from None
         if params.decimation != p.target.decimation and size is not None:
             p.bank.set_image_size(size[0] // params.decimation, size[1] // params.decimation)
         p.target.configure(params.decimation, params.locator)
