@@ -121,8 +121,7 @@ class ControllerBank:
 
     def _finish(self, slot: _Slot, reason: str) -> None:
         learner = slot.learner
-        closing = _close_episode_now if reason == "operator" else OnlineLearner.take_ethogram
-        request = closing(learner)
+        request = learner.end_episode() if reason == "operator" else learner.take_ethogram()
         n = max(slot.episode_steps, 1)
         self._finished.append(
             FinishedEpisode(
@@ -196,20 +195,3 @@ class ControllerBank:
             slot.learner.set_nu_bar(learned.nu_bar)
         slot.steps = learned.steps
         slot.episodes_before = learned.episodes
-
-
-def _close_episode_now(learner: OnlineLearner) -> CoverageRequest | None:
-    """Adapter: end the running episode of ``learner`` now, keeping its ethogram.
-
-    ``OnlineLearner`` has no public "end the episode" call yet; this does what its episode
-    rule does at an end (take the ethogram rows, clear them, restart the count) through the
-    batch learner underneath. Replace with the learner's own method when it has one.
-    """
-    batch = learner._batch
-    rows = batch._ethogram.rows(0)
-    batch._ethogram.clear(0)
-    batch.episode_length[0] = 0
-    batch.episodes_completed[0] += 1
-    batch._finished[0] = rows
-    learner._episode_index += 1
-    return learner.take_ethogram()
