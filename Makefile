@@ -8,13 +8,14 @@ STAMP  := $(VENV)/.installed-stamp
 SEEDS  ?= 5
 OUT    ?= out/table1
 
-.PHONY: run test lint typecheck pytest table1 sweep bench clean help
+.PHONY: run test lint typecheck pytest table1 sweep bench fuzz clean help
 
 help:
 	@echo "make run    - start the onboard service in simulation (alice run --sim; Ctrl-C stops it)"
 	@echo "make table1 - reproduce the paper's Table I in simulation ($(SEEDS) seeds)"
 	@echo "make test   - run the whole test suite (lint, types, unit + integration tests)"
 	@echo "make bench  - run the benchmark scripts (numbers go in docs/BENCHMARKS.md)"
+	@echo "make fuzz   - coverage-guided fuzzers (FUZZ_DECODER_RUNS, FUZZ_LOADER_RUNS, FUZZ_SECONDS)"
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -29,8 +30,8 @@ table1: $(STAMP)
 	$(VENV)/bin/alice experiment table1 --seeds $(SEEDS) --out $(OUT)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check alice tests benchmarks
-	$(VENV)/bin/ruff format --check alice tests benchmarks
+	$(VENV)/bin/ruff check alice tests benchmarks fuzz
+	$(VENV)/bin/ruff format --check alice tests benchmarks fuzz
 
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
@@ -43,6 +44,17 @@ test: lint typecheck pytest
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_engine.py
+
+# Coverage-guided fuzzing (docs/RELIABILITY.md, "Hostile input"): atheris for the Python
+# decoder and loaders, libFuzzer + ASan/UBSan for the C decoder when clang is installed.
+# Inputs per harness; FUZZ_SECONDS caps each harness's time (0 = no cap).
+FUZZ_DECODER_RUNS ?= 1000000
+FUZZ_LOADER_RUNS  ?= 100000
+FUZZ_SECONDS      ?= 0
+fuzz: $(STAMP)
+	$(PY) -c 'import atheris' 2>/dev/null || $(PY) -m pip install -q -e '.[fuzz]'
+	$(PY) fuzz/run.py --decoder-runs $(FUZZ_DECODER_RUNS) --loader-runs $(FUZZ_LOADER_RUNS) \
+	  --seconds $(FUZZ_SECONDS)
 
 clean:
 	rm -rf $(VENV) build out .pytest_cache .mypy_cache .ruff_cache
