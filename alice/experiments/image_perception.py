@@ -134,6 +134,27 @@ class ImageWorld:
         return PerceptionStats(self.lost / n, float(np.sqrt(self._err_sq / n)))
 
 
+@dataclass
+class Coverage:
+    """ν̄ and class counts of each run's finished RF episodes (computed inline here)."""
+
+    nu_bars: list[list[float]]
+    n_classes: list[list[int]]
+
+    def update(self, learner: BatchLearner, ended: npt.NDArray[np.bool_]) -> None:
+        for run in np.flatnonzero(ended).tolist():
+            request = learner.take_coverage_request(run)
+            if request is not None and learner.rough_feedback[run]:
+                result = compute_nu_bar(request)
+                learner.set_nu_bar(run, result.nu_bar, result.mean_reward)
+                self.nu_bars[run].append(result.nu_bar)
+                self.n_classes[run].append(result.n_classes)
+
+    def means(self, run: int) -> tuple[float, float]:
+        nu, classes = self.nu_bars[run], self.n_classes[run]
+        return (float(np.mean(nu)) if nu else 0.0, float(np.mean(classes)) if classes else 0.0)
+
+
 def run_batch(
     specs: Sequence[RunSpec],
     settings: ImagePerceptionSettings,
@@ -151,49 +172,44 @@ def run_batch(
     targets, noise = worlds.per_step()
     camera = worlds.targets[:, 0].copy()
     error = ErrorAccumulator(len(specs), worlds.n_steps, WINDOW_STEPS)
-    nu_bars: list[list[float]] = [[] for _ in specs]
-    n_classes: list[list[int]] = [[] for _ in specs]
+    coverage = Coverage([[] for _ in specs], [[] for _ in specs])
     perceived = np.zeros((len(specs), 2))
     for n in range(worlds.n_steps):
         error.add(targets[n] - camera)
-        t_s = n * CONTROL_PERIOD_S
         for i, view in enumerate(views):
-            perceived[i] = view.offset(camera[i], targets[n, i], t_s)
+            perceived[i] = view.offset(camera[i], targets[n, i], n * CONTROL_PERIOD_S)
         perceived += noise[n]
         np.clip(perceived, -half_view, half_view, out=perceived)
         out = learner.step(perceived)
         camera += out.moves
-        for run in np.flatnonzero(out.episode_ended).tolist():
-            request = learner.take_coverage_request(run)
-            if request is not None and learner.rough_feedback[run]:
-                result = compute_nu_bar(request)
-                learner.set_nu_bar(run, result.nu_bar, result.mean_reward)
-                nu_bars[run].append(result.nu_bar)
-                n_classes[run].append(result.n_classes)
+        coverage.update(learner, out.episode_ended)
         if progress is not None and (n + 1) % 250 == 0:
             progress(250 * len(specs))
     if progress is not None:
         progress((worlds.n_steps % 250) * len(specs))
-    rms, euclid, windows = error.rms_px(), error.rms_euclid_px(), error.window_rms()
     return [
-        (
-            RunRecord(
-                algorithm=spec.algorithm.canonical,
-                column=spec.column,
-                seed=spec.seed,
-                variant=spec.variant,
-                rms_px=float(rms[i]),
-                rms_euclid_px=float(euclid[i]),
-                episodes=int(learner.episodes_completed[i]),
-                nu_bar_mean=float(np.mean(nu_bars[i])) if nu_bars[i] else 0.0,
-                n_steps=spec.scenario.n_steps,
-                window_rms_px=windows[i],
-                n_classes_mean=float(np.mean(n_classes[i])) if n_classes[i] else 0.0,
-            ),
-            views[i].stats(),
-        )
+        (_record(spec, i, error, learner, coverage), views[i].stats())
         for i, spec in enumerate(specs)
     ]
+
+
+def _record(
+    spec: RunSpec, i: int, error: ErrorAccumulator, learner: BatchLearner, coverage: Coverage
+) -> RunRecord:
+    nu_bar_mean, n_classes_mean = coverage.means(i)
+    return RunRecord(
+        algorithm=spec.algorithm.canonical,
+        column=spec.column,
+        seed=spec.seed,
+        variant=spec.variant,
+        rms_px=float(error.rms_px()[i]),
+        rms_euclid_px=float(error.rms_euclid_px()[i]),
+        episodes=int(learner.episodes_completed[i]),
+        nu_bar_mean=nu_bar_mean,
+        n_steps=spec.scenario.n_steps,
+        window_rms_px=error.window_rms()[i],
+        n_classes_mean=n_classes_mean,
+    )
 
 
 def run_specs_with_stats(
