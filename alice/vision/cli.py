@@ -52,6 +52,12 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--search-radius", type=int, help="SSD: search near the last position first")
     p.add_argument("--csv", type=Path, help="write the per-frame CSV here ('-' for stdout)")
     p.add_argument("--max-frames", type=int, help="stop after this many frames (camera: 300)")
+    p.add_argument(
+        "--wait-ms",
+        type=float,
+        default=5000.0,
+        help="camera: give up when no fresh frame arrives for this long (5000)",
+    )
     return p
 
 
@@ -78,6 +84,8 @@ def check_args(args: argparse.Namespace) -> None:
         raise ConfigError(f"--decimate must be one of {allowed}; got {args.decimate}")
     if args.max_frames is not None and args.max_frames < 1:
         raise ConfigError(f"--max-frames must be ≥ 1; got {args.max_frames}")
+    if args.wait_ms <= 0:
+        raise ConfigError(f"--wait-ms must be > 0; got {args.wait_ms}")
     if args.search_radius is not None and args.search_radius < 1:
         raise ConfigError(f"--search-radius must be ≥ 1 processed pixel; got {args.search_radius}")
 
@@ -164,12 +172,12 @@ def acquire_template(args: argparse.Namespace, first: Frame) -> Template:
     return template
 
 
-async def track_camera(source: str, run: TrackRun) -> None:
+async def track_camera(source: str, run: TrackRun, wait_ms: float) -> None:
     """Feed a live camera's frames (each newer than the last, ≤ 100 ms old) until done."""
     async with OpenCvCamera(source) as cam:
         seq = 0
         while True:
-            frame = await cam.wait_frame(seq, max_age_ms=100.0, timeout_ms=5000.0)
+            frame = await cam.wait_frame(seq, max_age_ms=100.0, timeout_ms=wait_ms)
             seq = frame.seq
             if not run.feed(frame):
                 return
@@ -196,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         tracking = TrackRun(args, out)
         if live:
-            asyncio.run(track_camera(args.source, tracking))
+            asyncio.run(track_camera(args.source, tracking, args.wait_ms))
         else:
             for frame in footage_frames(args.source):
                 if not tracking.feed(frame):

@@ -164,3 +164,12 @@ def test_user_errors_print_no_traceback(tmp_path: Path, template_file: Path) -> 
     )  # fmt: skip
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "does not exist" in proc.stderr
+
+
+def test_a_camera_that_never_delivers_is_a_clear_error(  # type: ignore[no-untyped-def]
+    capsys, template_file: Path
+) -> None:
+    args = ["/dev/video-alice-missing", "--template", str(template_file), "--wait-ms", "300"]
+    code, err = run_track(capsys, *args)
+    assert code == 2
+    assert "no frame after #0" in err and "state VANISHED" in err and "cannot be opened" in err
