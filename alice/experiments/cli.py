@@ -165,9 +165,16 @@ def run_with_progress(
         TextColumn("steps"),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, console=Console(stderr=True), transient=False) as bar:
+    # No refresh thread (auto_refresh off): the engine forks worker processes, and a fork
+    # should not copy a thread that may hold the console's lock. Each report redraws.
+    with Progress(*columns, console=Console(stderr=True), auto_refresh=False) as bar:
         task = bar.add_task(f"{label} ({len(specs)} runs)", total=total_steps(specs))
-        records = runner(specs, jobs=jobs, progress=lambda n: bar.advance(task, n))
+
+        def advance(steps: int) -> None:
+            bar.advance(task, steps)
+            bar.refresh()
+
+        records = runner(specs, jobs=jobs, progress=advance)
         bar.update(task, completed=total_steps(specs))
     return records, time.perf_counter() - start
 
