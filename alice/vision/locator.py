@@ -29,9 +29,12 @@ class LostHysteresis:
     Between the two thresholds the previous decision stands, so a score hovering near one
     threshold does not flicker. The target starts lost: the first good match finds it.
 
-    Defaults from rendered scenes (docs/BENCHMARKS.md, Vision): with the target in view the
-    SSD score stays ≥ 0.5 at every decimation without illumination drift; with the target
-    out of view it is ≤ 0.05.
+    Defaults from rendered scenes: with the target in view the SSD score stays ≥ 0.52 at
+    every decimation without illumination drift (≥ 0.88 at ×1, ≥ 0.76 at ×2); with only sky
+    in view it is ≤ 0.05. With the lattice tower in view but no target, the best match
+    scores up to 0.21 at ×1, 0.30 at ×2 and 0.49 at ×4: at ×4 a 40×40 template leaves no
+    threshold that separates "lattice" from "target at its worst sampling phase", so a lost
+    target next to the tower is not reliably flagged (docs/EXPERIMENTS.md, image-level).
     """
 
     def __init__(self, lose_below: float = 0.25, regain_above: float = 0.4) -> None:
