@@ -16,6 +16,8 @@ from alice.vision.preprocess import preprocess, to_full_px, to_processed_px
 from alice.vision.template import Template
 from alice.vision.template_locator import TemplateLocator, trim_to_factor
 
+AWAY = (5000.0, 5000.0)  # a target position outside every view
+
 
 def trajectory(n: int = 24) -> list[tuple[tuple[float, float], tuple[float, float]]]:
     """(pose, target) pairs: the target on an ellipse with sub-pixel offsets, the camera
@@ -166,3 +168,16 @@ def test_zero_mean_ssd_keeps_the_score_under_illumination_drift(
     ex, ey = expected_processed(cam, (0.0, 0.0), target, 2)
     assert b.score > a.score + 0.2
     assert abs(b.x_px - ex) <= 0.5 and abs(b.y_px - ey) <= 0.5
+
+
+def test_at_x2_the_tower_alone_is_not_taken_for_the_target(
+    sim_camera: SimCamera, template: Template
+) -> None:
+    locator = TemplateLocator(template, 2, search_radius_px=8)
+    tower_views = [(-200.0, 0.0), (-250.0, 100.0), (-300.0, 200.0)]  # lattice in view
+    assert not locator.locate(Frame(sim_camera.render((0.0, 0.0), (0.0, 0.0), 0.0), 0, 0.0)).lost
+    for pose in tower_views:
+        found = locator.locate(Frame(sim_camera.render(pose, AWAY, 0.0), 0, 0.0))
+        assert found.lost and found.score < 0.4
+    back = locator.locate(Frame(sim_camera.render((-250.0, 100.0), (-240.0, 90.0), 0.0), 0, 0.0))
+    assert not back.lost
