@@ -76,15 +76,6 @@ def children(pid: int) -> list[int]:
     return out
 
 
-def thread_cpu_s(pid: int, name: str) -> float:
-    total = 0.0
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        if (task / "comm").read_text().strip() == name:
-            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
-            total += (int(fields[11]) + int(fields[12])) / CLK_TCK
-    return total
-
-
 def write_config(tmp: Path, api_port: int, zenoh_port: int) -> Path:
     config = tmp / "alice.toml"
     config.write_text(
@@ -195,15 +186,16 @@ async def main(seconds: float, status_hz: float) -> None:
         records.items.clear()
     pids = [proc.pid, *children(proc.pid)]
     cpu0 = {p: cpu_s(p) for p in pids}
-    pic0 = thread_cpu_s(proc.pid, "virtual-pic")
     rss_start = rss_mib(proc.pid)
     stop, counts = asyncio.Event(), {}
     client = asyncio.create_task(hammer(api_port, status_hz, stop, counts))
     t0 = time.monotonic()
-    await asyncio.sleep(seconds)
+    rss_samples = []
+    for _ in range(10):  # RSS at every tenth of the run: warm-up growth vs a leak
+        await asyncio.sleep(seconds / 10)
+        rss_samples.append(rss_mib(proc.pid))
     wall_s = time.monotonic() - t0
     cpu1 = {p: cpu_s(p) for p in pids}
-    pic_cpu = thread_cpu_s(proc.pid, "virtual-pic") - pic0
     rss_end = rss_mib(proc.pid)
     stop.set()
     await client
@@ -244,11 +236,12 @@ async def main(seconds: float, status_hz: float) -> None:
     )
     print(f"| largest frame gap otherwise | {other:.1f} ms | |")
     print(f"| CPU, daemon (incl. sim camera + PIC) | {daemon_pct:.1f} % of a core | ≤ 15 % |")
-    print(f"| CPU of the VirtualPic thread alone | {100 * pic_cpu / wall_s:.1f} % of a core | |")
     print(f"| CPU, daemon + fork server + worker | {all_pct:.1f} % of a core | |")
     print(
         f"| RSS at start / after {wall_s:.0f} s | {rss_start:.0f} / {rss_end:.0f} MiB | no growth |"
     )
+    samples = " ".join(f"{r:.0f}" for r in rss_samples)
+    print(f"| RSS every {wall_s / 10:.0f} s | {samples} MiB | |")
 
 
 if __name__ == "__main__":
