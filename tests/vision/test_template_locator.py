@@ -170,14 +170,15 @@ def test_zero_mean_ssd_keeps_the_score_under_illumination_drift(
     assert abs(b.x_px - ex) <= 0.5 and abs(b.y_px - ey) <= 0.5
 
 
-def test_at_x2_the_tower_alone_is_not_taken_for_the_target(
+def test_at_x2_a_threshold_separates_the_tower_alone_from_the_target(
     sim_camera: SimCamera, template: Template
 ) -> None:
-    locator = TemplateLocator(template, 2, search_radius_px=8)
+    # measured: tower only ≤ 0.30, target in view ≥ 0.76 at ×2 (see LostHysteresis)
+    locator = TemplateLocator(template, 2, hysteresis=LostHysteresis(0.5, 0.6), search_radius_px=8)
     tower_views = [(-200.0, 0.0), (-250.0, 100.0), (-300.0, 200.0)]  # lattice in view
     assert not locator.locate(Frame(sim_camera.render((0.0, 0.0), (0.0, 0.0), 0.0), 0, 0.0)).lost
     for pose in tower_views:
         found = locator.locate(Frame(sim_camera.render(pose, AWAY, 0.0), 0, 0.0))
-        assert found.lost and found.score < 0.4
+        assert found.lost and found.score < 0.5
     back = locator.locate(Frame(sim_camera.render((-250.0, 100.0), (-240.0, 90.0), 0.0), 0, 0.0))
     assert not back.lost
