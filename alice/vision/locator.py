@@ -35,6 +35,8 @@ class LostHysteresis:
     scores up to 0.21 at ×1, 0.30 at ×2 and 0.49 at ×4: at ×4 a 40×40 template leaves no
     threshold that separates "lattice" from "target at its worst sampling phase", so a lost
     target next to the tower is not reliably flagged (docs/EXPERIMENTS.md, image-level).
+    The defaults keep a weak ×4 target rather than flag the lattice; at ×1 or ×2 use
+    ``lose_below=0.5, regain_above=0.6``, which does separate them.
     """
 
     def __init__(self, lose_below: float = 0.25, regain_above: float = 0.4) -> None:
