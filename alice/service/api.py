@@ -98,6 +98,9 @@ def _rejected_answer(_request: Request, exc: Exception) -> JSONResponse:
 
 
 _BEARER = HTTPBearer(auto_error=False, description="the robot's API token")
+_NO_TOKEN = "missing or wrong bearer token: send 'Authorization: Bearer <token>'"
+_CHALLENGE = {"WWW-Authenticate": 'Bearer realm="alice"'}
+_READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
 def _bearer_guard(token: ApiToken, failures: Counter[str]) -> Any:
@@ -107,13 +110,25 @@ def _bearer_guard(token: ApiToken, failures: Counter[str]) -> Any:
     ) -> None:
         if not token.matches(request.headers.get("authorization")):
             failures["auth"] += 1
-            raise HTTPException(
-                401,
-                "missing or wrong bearer token: send 'Authorization: Bearer <token>'",
-                headers={"WWW-Authenticate": 'Bearer realm="alice"'},
-            )
+            raise HTTPException(401, _NO_TOKEN, headers=_CHALLENGE)
 
     return Depends(require_token)
+
+
+def _token_first(token: ApiToken, failures: Counter[str]) -> Any:
+    """The 422 handler, but 401 for a mutating request without the token: FastAPI decodes a
+    JSON body before it runs the route's dependencies, so an unparsable body would otherwise
+    be judged (422) before the caller is (found by tests/api/test_schemathesis.py)."""
+
+    def answer(request: Request, exc: Exception) -> JSONResponse:
+        if request.method not in _READ_METHODS and not token.matches(
+            request.headers.get("authorization")
+        ):
+            failures["auth"] += 1
+            return JSONResponse({"detail": _NO_TOKEN}, status_code=401, headers=_CHALLENGE)
+        return _validation_answer(request, exc)
+
+    return answer
 
 
 def _read_routes(app: FastAPI, control: RobotControl) -> None:
@@ -352,7 +367,7 @@ def create_app(
         hosts = sorted({*LOOPBACK_NAMES, settings.host.strip().lower()})
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=hosts, www_redirect=False)
     app.add_middleware(RequestCounter, counts=counts)
-    app.add_exception_handler(RequestValidationError, _validation_answer)
+    app.add_exception_handler(RequestValidationError, _token_first(token, failures))
     app.add_exception_handler(ControlRejectedError, _rejected_answer)
     # Routes go straight on the app: FastAPI builds an included router's routes lazily, on
     # the first request that reaches it, which stalled the event loop ~50 ms.
