@@ -80,7 +80,8 @@ def read_json_lines(path: Path) -> list[dict[str, Any]]:
 
 
 def _child_env(extra: Mapping[str, str] | None = None) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("ALICE_", "NOTIFY_", "WATCHDOG_"))}
+    dropped = ("ALICE_", "NOTIFY_SOCKET", "WATCHDOG_")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(dropped)}
     env["PYTHONUNBUFFERED"] = "1"
     env.update(extra or {})
     return env
@@ -97,8 +98,16 @@ class PicProcess:
         self.stderr_path = directory / "pic-stderr.log"
         self._stderr = self.stderr_path.open("w")
         self.proc = subprocess.Popen(
-            [sys.executable, str(HERE / "pic_process.py"), "--link", str(self.link),
-             "--trace", str(self.trace_path), "--seed", str(seed)],
+            [
+                sys.executable,
+                str(HERE / "pic_process.py"),
+                "--link",
+                str(self.link),
+                "--trace",
+                str(self.trace_path),
+                "--seed",
+                str(seed),
+            ],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self._stderr,
@@ -399,9 +408,7 @@ def alice_service(tmp_path: Path, pic: PicProcess) -> Iterator[ServiceFactory]:
         wait_ready: bool = True,
     ) -> AliceService:
         config = merged(base_config(pic.link, state_dir), overrides or {})
-        service = AliceService(
-            config, tmp_path / f"alice-{len(made)}", dict(env or {}), preexec_fn
-        )
+        service = AliceService(config, tmp_path / f"alice-{len(made)}", dict(env or {}), preexec_fn)
         made.append(service)
         return service.start(wait_ready)
 

@@ -65,7 +65,7 @@ def test_sigstop_parks_servos_and_stops_watchdog_pings(
         assert record["fault"] == FaultCode.WATCHDOG, record
         assert record["targets_us"] == park_us, record
         assert record["applied"] == [], "a servo command was applied while the host was stopped"
-    assert max(abs(p - q) for p, q in zip(late[-1]["positions_us"], park_us)) < 1.0
+    assert max(abs(p - q) for p, q in zip(late[-1]["positions_us"], park_us, strict=True)) < 1.0
 
     # no keep-alive while stopped, for longer than systemd's timeout: it would fire
     pings = notify_socket.times_of("WATCHDOG=1")
