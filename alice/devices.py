@@ -26,6 +26,7 @@ from alice.servo.limits import us_to_steps
 from alice.servo.protocol import Channel
 from alice.servo.serial_link import SerialLink
 from alice.sim.sim_camera import SimCamera
+from alice.sim.sim_capture import SOURCE_TEXT, FaultSwitch, sim_capture_opener
 from alice.sim.trajectories import circle_path, diamond_path, random_walk_draws, random_walks
 from alice.sim.virtual_pic import VirtualPic
 from alice.vision.camera import Camera
@@ -149,7 +150,19 @@ async def open_devices(
         if settings.devices.camera == "sim":
             positions = pic.positions_us if pic is not None else _reported_positions(link, settings)
             target = SimTarget(settings.sim, settings.loop.full_px_per_servo_step, clock)
-            camera = SimCamera(servo_pose(positions, settings), target, settings.sim.camera, clock)
+            sim_camera = SimCamera(
+                servo_pose(positions, settings), target, settings.sim.camera, clock
+            )
+            camera = sim_camera
+            if settings.sim.camera_fault_file is not None:
+                # The production camera supervision around the simulated frames.
+                switch = FaultSwitch(settings.sim.camera_fault_file)
+                supervised = OpenCvCamera(
+                    SOURCE_TEXT,
+                    settings.devices.opencv,
+                    opener=lambda: sim_capture_opener(sim_camera, switch),
+                )
+                camera = await stack.enter_async_context(supervised)
         else:
             opencv = OpenCvCamera(settings.devices.camera_source, settings.devices.opencv)
             camera = await stack.enter_async_context(opencv)

@@ -147,7 +147,9 @@ class Robot:
         link_age_s = None if status is None else now_s - status.t_s
         return {
             "camera": ComponentHealth(
-                ok=cam.state == CameraState.OK, detail=cam.state.name.lower(), age_s=cam_age_s
+                ok=cam.state == CameraState.OK,
+                detail=f"{cam.state.name.lower()}, {cam.reopen_count} reopens",
+                age_s=cam_age_s,
             ),
             "locator": ComponentHealth(
                 ok=p.target.has_template and not p.loop.target_lost,

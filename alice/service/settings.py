@@ -65,6 +65,11 @@ class SimSettings(BaseModel):
     seed: int = 0
     servo_speed_us_per_s: float = Field(default=6000.0, gt=0.0, description="physical servo")
     path_minutes: float = Field(default=20.0, gt=0.0, le=600.0, description="then it repeats")
+    camera_fault_file: Path | None = Field(
+        default=None,
+        description="fault switch (alice/sim/sim_capture.py): frames then go through the real"
+        " camera supervision ([devices.opencv] limits) and the file's word injects a fault",
+    )
 
 
 class VisionSettings(BaseModel):
