@@ -11,6 +11,8 @@ A *supervisor* thread watches it and ends the session when
 
 then opens a new session after a back-off that doubles (up to ``backoff_max_s``) while
 sessions keep failing without delivering a frame. Every change is visible in ``health()``.
+A device whose reads never return cannot always be reopened in the same process: after
+``max_stuck_readers`` abandoned readers the camera stops opening new ones and says so.
 The event loop only ever takes a lock for a pointer swap: ``wait_frame`` is woken through
 ``loop.call_soon_threadsafe``.
 """
@@ -63,6 +65,7 @@ class OpenCvCameraSettings(BaseModel):
     frozen_after_frames: int = Field(default=30, ge=0)  # 0: never declare frozen
     backoff_initial_s: float = Field(default=0.1, gt=0.0)
     backoff_max_s: float = Field(default=5.0, gt=0.0)
+    max_stuck_readers: int = Field(default=3, ge=1)  # abandoned readers before giving up
 
 
 def open_video_capture(source: Source, settings: OpenCvCameraSettings) -> Capture:
@@ -222,31 +225,43 @@ class OpenCvCamera:
     def _supervise(self) -> None:
         backoff_s = self.settings.backoff_initial_s
         first = True
+        stuck: list[threading.Thread] = []  # abandoned readers still inside read()
         while not self._closing.is_set():
+            stuck = [t for t in stuck if t.is_alive()]
+            if len(stuck) >= self.settings.max_stuck_readers:
+                self._set_state(
+                    CameraState.VANISHED,
+                    f"{len(stuck)} reader threads are stuck inside read(); this device cannot "
+                    f"be reopened in this process: restart the service or replug the camera",
+                )
+                self._closing.wait(self.settings.backoff_max_s)
+                continue
             if not first:
                 with self._lock:
                     self._reopen_count += 1
             first = False
             session = _Session()
-            reader = threading.Thread(
-                target=self._read_session, args=(session,), name="camera-reader"
-            )
-            reader.daemon = True
+            reader = threading.Thread(target=self._read_session, args=(session,), daemon=True)
             reader.start()
             self._watch(session)
             session.stop.set()
-            if session.end_state != CameraState.STALE:
-                reader.join(timeout=1.0)  # a stale reader may be stuck in read(): abandon it
-            with self._lock:
-                if self._state != CameraState.CLOSED:
-                    self._state = session.end_state
-                self._error = session.error
+            if session.end_state == CameraState.STALE:
+                stuck.append(reader)  # may be stuck in read(): abandon it, never join
+            else:
+                reader.join(timeout=1.0)
+            self._set_state(session.end_state, session.error)
             backoff_s = (
                 self.settings.backoff_initial_s
                 if session.frames
                 else min(backoff_s * 2.0, self.settings.backoff_max_s)
             )
             self._closing.wait(backoff_s)
+
+    def _set_state(self, state: CameraState, error: str) -> None:
+        with self._lock:
+            if self._state != CameraState.CLOSED:
+                self._state = state
+            self._error = error
 
     def _watch(self, session: _Session) -> None:
         """Return when the session ended by itself, went stale, or the camera is closing."""

@@ -197,3 +197,28 @@ async def test_a_frame_older_than_max_age_is_not_handed_out(
             await cam.wait_frame(0, max_age_ms=50.0, timeout_ms=100.0)  # …but too old
         again = await cam.wait_frame(0, max_age_ms=5000.0, timeout_ms=100.0)
     assert again is newest
+
+
+async def test_readers_stuck_in_read_are_capped_and_reported(
+    fake_capture,
+    scripted_opener,
+    frames_factory,  # type: ignore[no-untyped-def]
+) -> None:
+    # every capture hangs in read() after one frame and is never released: each reopen
+    # abandons one more reader thread, until the cap says the process cannot recover
+    captures = [fake_capture(frames_factory(1, start=i), after="stall") for i in range(10)]
+    opener = scripted_opener(captures)
+    settings = OpenCvCameraSettings(max_stuck_readers=2, **FAST)
+    async with OpenCvCamera("0", settings, opener=opener) as cam:
+        for _ in range(300):
+            h = cam.health()
+            if "stuck inside read()" in h.last_error:
+                break
+            await asyncio.sleep(0.01)
+        calls_at_cap = opener.calls["n"]
+        await asyncio.sleep(0.3)
+        for c in captures:
+            c.release()  # let the abandoned threads finish
+    assert "2 reader threads are stuck inside read()" in h.last_error
+    assert h.state == CameraState.VANISHED
+    assert calls_at_cap == 2 and opener.calls["n"] == 2  # no third open while capped
