@@ -188,7 +188,9 @@ async def main(seconds: float, status_hz: float) -> None:
     cpu0 = {p: cpu_s(p) for p in pids}
     rss_start = rss_mib(proc.pid)
     stop, counts = asyncio.Event(), {}
-    client = asyncio.create_task(hammer(api_port, status_hz, stop, counts))
+    client = asyncio.create_task(
+        hammer(api_port, status_hz, stop, counts) if status_hz > 0 else stop.wait()
+    )
     t0 = time.monotonic()
     rss_samples = []
     for _ in range(10):  # RSS at every tenth of the run: warm-up growth vs a leak
@@ -216,7 +218,7 @@ async def main(seconds: float, status_hz: float) -> None:
         f"machine: {platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
     )
     print(f"load average {os.getloadavg()}; ran {wall_s:.0f} s; daemon exit code {code}")
-    print(f"status requests: {counts} ({sum(counts.values()) / wall_s:.0f}/s)")
+    print(f"status requests: {counts or 'none'} ({sum(counts.values()) / wall_s:.0f}/s)")
     print(f"state records {len(states)} ({len(states) / wall_s:.1f}/s), episodes {len(episodes)}")
     print("\n| measure | value | target |")
     print("|---|---|---|")

@@ -426,6 +426,12 @@ class TaskGraph:
         )
 
 
+def _say(text: str, out: TextIO) -> None:
+    """Print for the operator; a closed stdout (the terminal went away) is not a failure."""
+    with contextlib.suppress(OSError, ValueError):
+        print(text, file=out, flush=True)
+
+
 def describe(graph: TaskGraph, settings: AliceSettings) -> str:
     """What an operator reads when the daemon is up: where to watch it and steer it."""
     lines = [f"alice: running ({graph.devices.description})"]
@@ -471,7 +477,7 @@ async def run_daemon(
             run = asyncio.create_task(graph.run(), name="task-graph")
             await asyncio.sleep(0)
             notifier.ready(f"tracking with {graph.bank.active}")
-            print(describe(graph, settings), file=out, flush=True)
+            _say(describe(graph, settings), out)
             if on_ready is not None:
                 on_ready()
             await run
@@ -481,5 +487,5 @@ async def run_daemon(
         log.info("shutdown: stopping the coverage worker")
         await pool.aclose()
         notifier.close()
-    print("alice: stopped (servos parked, tables saved)", file=out, flush=True)
+    _say("alice: stopped (servos parked, tables saved)", out)
     return 0
