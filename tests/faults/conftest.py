@@ -19,6 +19,7 @@ config overrides to start a service; every service it made is killed at teardown
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import os
 import re
@@ -76,6 +77,29 @@ def read_json_lines(path: Path) -> list[dict[str, Any]]:
     for line in text.splitlines(keepends=True):
         if line.endswith("\n"):
             out.append(json.loads(line))
+    return out
+
+
+def applied_frames(records: list[dict[str, Any]]) -> list[tuple[float, list[int]]]:
+    """Every SET_TARGETS the PIC applied in a trace, with the time of its sample."""
+    return [(r["t_s"], pulses) for r in records for pulses in r["applied"]]
+
+
+def slew_violations(
+    frames: list[tuple[float, list[int]]],
+    max_slew_us: list[int],
+    period_s: float = 0.020,
+    slack_cycles: int = 2,
+) -> list[str]:
+    """Consecutive applied frames that moved a channel further than the host's slew limit
+    allows in the cycles between them (a jump, or a corrupted frame taken for a good one).
+    Trace samples are 10 ms apart and may bunch on a busy VM, hence ``slack_cycles``."""
+    out = []
+    for (t0_s, p0), (t1_s, p1) in itertools.pairwise(frames):
+        cycles = max(1, round((t1_s - t0_s) / period_s)) + slack_cycles
+        for channel, (a, b, limit) in enumerate(zip(p0, p1, max_slew_us, strict=True)):
+            if abs(b - a) > limit * cycles:
+                out.append(f"channel {channel}: {a} → {b} µs within {cycles} cycles at {t1_s:.3f}")
     return out
 
 
