@@ -190,6 +190,24 @@ def states(stream: Stream) -> list[StateRecord]:
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
+async def survive_a_killed_coverage_worker(http: httpx.AsyncClient, stream: Stream) -> None:
+    """SIGKILL the ν̄ worker: the daemon replaces it and the next episodes get their ν̄."""
+    detail = (await http.get("/health")).json()["components"]["coverage"]["detail"]
+    match = re.match(r"worker (\d+), (\d+) restarts", detail)
+    assert match, detail
+    os.kill(int(match.group(1)), signal.SIGKILL)
+    episodes_before = len(stream.of("episode"))
+    await until(lambda: len(stream.of("episode")) >= episodes_before + 2, 15, "two more episodes")
+    await until(lambda: "1 restarts" in _coverage_detail(stream), 5, "the worker restart in health")
+    later = [EpisodeRecord.model_validate_json(p) for _, p, _ in stream.of("episode")]
+    assert "ν̄ kept" not in later[-1].reason  # the newest update was computed, not skipped
+
+
+def _coverage_detail(stream: Stream) -> str:
+    newest = stream.of("health")[-1][1]
+    return str(HealthRecord.model_validate_json(newest).components["coverage"].detail)
+
+
 async def steer_the_running_robot(http: httpx.AsyncClient, stream: Stream) -> None:
     """The daemon's RobotControl behind the real API: each intent has its effect."""
     episodes_before = len(stream.of("episode"))
@@ -211,6 +229,7 @@ async def steer_the_running_robot(http: httpx.AsyncClient, stream: Stream) -> No
     assert (await http.get("/status")).json()["servos_parked"] is True
     assert (await http.post("/servos/centre", headers=AUTH)).status_code == 202
     assert (await http.get("/status")).json()["servos_parked"] is False
+    await survive_a_killed_coverage_worker(http, stream)
     metrics = (await http.get("/metrics")).text
     assert "alice_steps_total" in metrics and "alice_servo_missed_windows_total" in metrics
     health = await http.get("/health")
