@@ -123,7 +123,7 @@ class ProcessCoveragePool:
         self._pool: ProcessPoolExecutor | None = None
         self._worker_pid: int | None = None
         self._generation = 0
-        self._restarts = 0
+        self._launches = 0
         self._lock = asyncio.Lock()
 
     @property
@@ -133,8 +133,8 @@ class ProcessCoveragePool:
 
     @property
     def restarts(self) -> int:
-        """How many times a broken or hung worker was replaced."""
-        return self._restarts
+        """How many times a broken or hung worker was replaced (every start after the first)."""
+        return max(0, self._launches - 1)
 
     async def start(self) -> None:
         """Start the worker and run a warm-up job so the first real update pays no start-up."""
@@ -146,6 +146,7 @@ class ProcessCoveragePool:
         pool = ProcessPoolExecutor(
             max_workers=1, mp_context=_context(self.start_method), initializer=_worker_init
         )
+        self._launches += 1
         loop = asyncio.get_running_loop()
         try:
             self._worker_pid = await loop.run_in_executor(pool, os.getpid)
@@ -158,7 +159,13 @@ class ProcessCoveragePool:
 
     async def compute(self, request: CoverageRequest, timeout_s: float) -> CoverageResult:
         """ν̄ of ``request`` from the worker, within ``timeout_s``."""
-        await self.start()
+        try:
+            await self.start()
+        except BrokenProcessPool:  # the new worker died while starting: try again next time
+            raise CoverageWorkerError(
+                "a new coverage worker process died while starting; another one is started"
+                " for the next computation"
+            ) from None
         pool, generation = self._pool, self._generation
         assert pool is not None
         loop = asyncio.get_running_loop()
@@ -189,11 +196,13 @@ class ProcessCoveragePool:
                 return  # someone else already replaced it (or we are closing)
             old, self._pool = self._pool, None
             old.shutdown(wait=False, cancel_futures=True)
-            self._restarts += 1
-            log.warning(
-                "coverage worker %s replaced (restart %d)", self._worker_pid, self._restarts
-            )
-            await self._launch()
+            dead = self._worker_pid
+            try:
+                await self._launch()
+            except BrokenProcessPool:  # left to start() at the next computation
+                log.warning("coverage worker %s: its replacement died while starting", dead)
+                return
+            log.warning("coverage worker %s replaced (restart %d)", dead, self.restarts)
 
     async def aclose(self) -> None:
         """Stop the worker; a computation still running after a short grace is killed."""
