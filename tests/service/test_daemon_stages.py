@@ -1,0 +1,69 @@
+"""The control stage of the task graph on the real simulated devices (VirtualPic on a pty,
+SerialLink, SimCamera): stale or lost targets are not acted on, and a move is added to
+the camera's pose at the frame's capture time."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import pytest
+
+from alice.devices import open_devices
+from alice.messages import Target
+from alice.service.coverage import ProcessCoveragePool
+from alice.service.daemon import TaskGraph
+from alice.service.notify import SystemdNotifier
+from alice.service.settings import load_settings
+from alice.service.telemetry import NullTelemetry
+
+pytestmark = pytest.mark.timeout(60)
+
+CX, CY = (160 - 1) / 2, (120 - 1) / 2  # the processed image's centre
+
+
+def target(t_s: float, ex: float = 0.0, ey: float = 0.0, lost: bool = False) -> Target:
+    """A located target ``(ex, ey)`` processed px from the centre (x right, y up)."""
+    return Target(CX + ex, CY - ey, 1.0, lost, 160, 120, frame_seq=1, t_s=t_s)
+
+
+@pytest.fixture
+async def graph(tmp_path: Path) -> AsyncIterator[TaskGraph]:
+    env = {
+        "ALICE_STORE__DIRECTORY": str(tmp_path),
+        "ALICE_API__ENABLED": "false",
+        "ALICE_TELEMETRY__ENABLED": "false",
+        "ALICE_LOOP__CONTROLLER": "classical",
+    }
+    settings = load_settings(environ=env)
+    async with open_devices(settings) as devices:
+        g = TaskGraph(
+            settings, devices, NullTelemetry(), ProcessCoveragePool(), SystemdNotifier(None)
+        )
+        await g.prepare()
+        yield g
+
+
+async def test_old_lost_or_parked_targets_move_nothing(graph: TaskGraph) -> None:
+    now_s = graph.clock.now_s()
+    graph._act(target(now_s - 0.5, ex=8.0))  # 500 ms old: older than max_target_age_ms
+    graph._act(target(now_s, ex=8.0, lost=True))
+    graph.robot.park_servos()
+    graph._act(target(now_s, ex=8.0))
+    assert graph.bank.steps_total == 0
+    assert graph.loop_state.setpoint_steps is None
+    graph.robot.centre_servos()
+    graph._act(target(graph.clock.now_s(), ex=8.0))  # inside the 1 s centring hold
+    assert graph.bank.steps_total == 0
+
+
+async def test_a_move_adds_to_the_pose_at_capture_time(graph: TaskGraph) -> None:
+    now_s = graph.clock.now_s()
+    graph.poses.add(now_s - 0.040, 10.0, -4.0)  # where the camera was at capture
+    graph.poses.add(now_s - 0.010, 25.0, 3.0)  # where it went afterwards
+    # Classical tracking moves by the whole perceived offset (8, −3) steps; 1 step = 1
+    # processed px at decimation 4 with 4 camera px per step: 10 + 8, −4 − 3.
+    graph._act(target(now_s - 0.030, ex=8.0, ey=-3.0))
+    assert graph.bank.steps_total == 1
+    assert graph.loop_state.setpoint_steps == pytest.approx((18.0, -7.0))
+    assert graph.loop_state.state == 2  # bottom-right cell S2: x > δ, y < −δ
