@@ -272,6 +272,7 @@ class AliceService:
                 stdin=subprocess.DEVNULL,
                 env=env,
                 preexec_fn=self.preexec_fn,  # noqa: PLW1509 (only resource limits)
+                start_new_session=True,  # its own process group, like systemd's cgroup
             )
         self._started_at_log = self.stdout_path.stat().st_size if self.stdout_path.exists() else 0
         if wait_ready:
@@ -347,15 +348,26 @@ class AliceService:
             self.proc.kill()
             self.proc.wait()
             raise AssertionError(f"no exit {timeout_s:g} s after SIGTERM:\n{self.logs()}") from None
+        finally:
+            self.kill_leftovers()
         self.close_http()
         return code
 
     def kill(self) -> None:
-        """SIGKILL (no clean-up at all) and reap."""
+        """SIGKILL the daemon (no clean-up at all), reap it, then SIGKILL what is left of its
+        process group (the coverage fork server and worker), as systemd does with the rest
+        of the unit's cgroup once the main process died."""
         if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+        self.kill_leftovers()
         self.close_http()
+
+    def kill_leftovers(self) -> None:
+        """SIGKILL every process still in the daemon's process group (by its group id)."""
+        if self.proc is not None:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.proc.pid, signal.SIGKILL)
 
     def close_http(self) -> None:
         if self.http is not None:
