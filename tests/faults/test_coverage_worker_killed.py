@@ -79,8 +79,9 @@ def test_killed_coverage_worker_is_replaced_and_learning_continues(
         )
     kill_phase_s = time.monotonic() - t0
     assert len(set(killed)) == KILLS
-    new_pid = wait_until(lambda: worker_pid(service), 20, "the replacement's pid")
-    assert new_pid not in killed
+    wait_until(
+        lambda: (p := worker_pid(service)) is not None and p not in killed, 20, "a new worker pid"
+    )
 
     # learning continues: updates keep completing with the replacement worker
     done_after_kills = updates(service, "done")
