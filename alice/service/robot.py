@@ -200,6 +200,18 @@ class Robot:
                 gauge,
                 sched.lateness_percentile_s(99) * 1e3,
             ),
+            Metric(
+                "alice_link_rx_crc_errors_total",
+                "frames from the PIC rejected by their CRC",
+                counter,
+                p.link.stats.rx_crc_errors,
+            ),
+            Metric(
+                "alice_link_rx_malformed_total",
+                "frames from the PIC with a good CRC but a bad payload",
+                counter,
+                p.link.stats.rx_malformed,
+            ),
             Metric("alice_nu_bar", "average rough coverage in use", gauge, p.bank.learner.nu_bar),
             Metric("alice_alpha_eff", "effective step size", gauge, p.bank.learner.alpha_eff),
             Metric(

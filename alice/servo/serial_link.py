@@ -96,6 +96,8 @@ class LinkStats:
     tx_bytes: int = 0
     rx_frames: int = 0
     rx_bytes: int = 0
+    rx_crc_errors: int = 0  # frames the host's decoder threw away (all ports, not wrapping)
+    rx_malformed: int = 0  # frames with a good CRC but a payload that does not parse
     nacks: int = 0
     reply_timeouts: int = 0
     cycles_skipped_busy: int = 0
@@ -247,9 +249,13 @@ class SerialLink:
 
     def _on_bytes(self, data: bytes) -> None:
         self.stats.rx_bytes += len(data)
-        for frame in self._decoder.feed(data):
+        crc_errors = self._decoder.counters.crc_errors
+        frames = self._decoder.feed(data)
+        self.stats.rx_crc_errors += (self._decoder.counters.crc_errors - crc_errors) & 0xFFFF
+        for frame in frames:
             message = parse(frame)
             if isinstance(message, Malformed):
+                self.stats.rx_malformed += 1
                 continue
             self.stats.rx_frames += 1
             self._dispatch(frame.seq, message)
