@@ -1,0 +1,111 @@
+"""Fault row: 1 % of the serial bytes are corrupted for 30 s.
+
+The virtual PIC flips one random bit in 1 % of the bytes in both directions (host → PIC
+and PIC → host). Expected: the bad frames are counted (by the PIC's decoder, reported in
+its STATUS, and by the host's); no corrupted command is ever applied (every applied
+SET_TARGETS is one the host could have sent: within its limits, within its slew limit of
+the previous one, the unused channels unchanged); the 20 ms loop keeps its cycle; control
+goes on; nothing saved is lost.
+
+``ALICE_FAULT_CORRUPT_S`` sets the duration (default 30 s, the row's figure; CI uses it).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from alice.service.store import LoadStatus, NpzTableStore
+from alice.servo.protocol import Channel, FaultCode, WatchdogState
+from tests.faults.conftest import (
+    PicProcess,
+    ServiceFactory,
+    applied_frames,
+    slew_violations,
+    wait_until,
+)
+
+CORRUPT_S = float(os.environ.get("ALICE_FAULT_CORRUPT_S", "30"))
+PERIOD_S = 0.020
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120 + 2 * CORRUPT_S)]
+
+
+def test_one_percent_byte_corruption(alice_service: ServiceFactory, pic: PicProcess) -> None:
+    service = alice_service()
+    wait_until(
+        lambda: [r for r in pic.trace()[-20:] if r["applied"] and r["fault"] == 0],
+        20,
+        "the PIC to be driven",
+    )
+    wait_until(lambda: service.status()["steps_total"] > 20, 20, "control steps")
+    before = pic.latest()
+    metrics_before = service.metrics()
+    steps_before = service.status()["steps_total"]
+
+    started_s = time.monotonic()
+    pic.command("corrupt 0.01")
+    deadline_s = started_s + CORRUPT_S
+    while time.monotonic() < deadline_s:  # the service stays up and answers throughout
+        time.sleep(min(2.0, max(0.0, deadline_s - time.monotonic())))
+        assert service.proc is not None and service.proc.poll() is None, service.logs()
+    pic.command("corrupt 0")
+    ended_s = time.monotonic()
+    metrics_after = service.metrics()
+    window = [r for r in pic.trace() if before["t_s"] < r["t_s"] < ended_s]
+    after = window[-1]
+    window_corrupt = [r for r in window if r["t_s"] > started_s]
+
+    # bad frames were counted, and the loss is real: fewer frames applied than sent
+    crc_errors = after["crc_errors"] - before["crc_errors"]
+    cycles = metrics_after["alice_servo_cycles_total"] - metrics_before["alice_servo_cycles_total"]
+    applied = after["frames_applied"] - before["frames_applied"]
+    assert crc_errors >= CORRUPT_S, f"only {crc_errors} CRC errors counted by the PIC"
+    assert applied < 0.97 * cycles, f"{applied} of {cycles} frames applied: no loss?"
+    host_bad = metrics_after.get("alice_link_rx_crc_errors_total", 0.0) - metrics_before.get(
+        "alice_link_rx_crc_errors_total", 0.0
+    )
+    assert host_bad >= CORRUPT_S / 2, f"only {host_bad} bad frames counted by the host"
+
+    # no wrong servo command was applied
+    limits = after["limits"]
+    frames = applied_frames(window)
+    assert len(frames) == applied, "the trace missed applied frames"
+    for t_s, pulses in frames:
+        for channel, (pulse, (lo, hi, park, _)) in enumerate(zip(pulses, limits, strict=True)):
+            assert lo <= pulse <= hi, f"channel {channel} got {pulse} µs at {t_s:.3f}"
+            if channel >= Channel.GRIP_LEFT:  # nobody moves the grips or the drive here
+                assert pulse == park, f"channel {channel} got {pulse} µs at {t_s:.3f}"
+    assert not slew_violations(frames, [lim[3] for lim in limits])
+
+    # the loop kept its cycle
+    expected_cycles = (ended_s - started_s) / PERIOD_S
+    missed = (
+        metrics_after["alice_servo_missed_windows_total"]
+        - metrics_before["alice_servo_missed_windows_total"]
+    )
+    # (missed windows come from the shared VM's load, not from the corruption: the bound
+    # only catches a loop that stalls on bad bytes; the figures go to docs/RELIABILITY.md)
+    assert cycles >= 0.85 * expected_cycles, f"{cycles} cycles in {expected_cycles:.0f} windows"
+    assert missed <= 0.10 * expected_cycles, f"{missed} windows missed"
+    # and the PIC never went 250 ms without a valid frame: its watchdog stayed armed
+    assert all(r["watchdog"] == WatchdogState.ARMED for r in window_corrupt), "watchdog tripped"
+    assert all(r["fault"] == FaultCode.NONE for r in window_corrupt), "a fault was latched"
+
+    # control goes on (and went on during the corruption)
+    steps_mid = service.status()["steps_total"]
+    assert steps_mid > steps_before + CORRUPT_S  # ≥ 1 step a second on average, at the least
+    wait_until(lambda: service.status()["steps_total"] > steps_mid + 20, 20, "control steps")
+    assert service.health()["components"]["link"]["ok"]
+
+    # nothing saved is lost
+    steps_at_stop = service.status()["steps_total"]
+    assert service.stop() == 0, service.logs()
+    result = NpzTableStore(service.config["store"]["directory"]).load("rf_q_learning")
+    assert result.status is LoadStatus.LOADED, result.reason
+    assert result.tables is not None and result.tables.steps >= steps_at_stop
+    print(
+        f"{CORRUPT_S:g} s: {crc_errors} CRC errors at the PIC, {host_bad:.0f} at the host, "
+        f"{applied} of {cycles:.0f} frames applied, {missed:.0f} windows missed"
+    )
