@@ -26,6 +26,7 @@ import logging
 import multiprocessing
 import os
 import signal
+import threading
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -108,8 +109,23 @@ _WARM_UP = CoverageRequest(np.zeros((0, 4), dtype=np.float64))
 
 
 def _worker_init() -> None:
-    """In the worker: leave Ctrl-C to the daemon (a terminal sends SIGINT to the group)."""
+    """In the worker: leave Ctrl-C to the daemon (a terminal sends SIGINT to the group), and
+    exit when the daemon dies.
+
+    A worker holds both ends of its own call queue, so a daemon killed with SIGKILL would
+    leave it (and the fork server, which lives while any worker does) blocked for ever.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+        watch = threading.Thread(target=_exit_with, args=(parent,), name="parent-watch")
+        watch.daemon = True
+        watch.start()
+
+
+def _exit_with(parent: multiprocessing.process.BaseProcess) -> None:
+    parent.join()  # returns when the parent's sentinel closes: the daemon is gone
+    os._exit(0)
 
 
 class ProcessCoveragePool:

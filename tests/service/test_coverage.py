@@ -5,7 +5,9 @@ from __future__ import annotations
 import asyncio
 import os
 import signal
+import sys
 from collections.abc import AsyncIterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -219,6 +221,38 @@ async def test_a_failing_outcome_handler_does_not_stop_later_updates(
     await updater.drain()
     assert seen == [1, 2]
     assert updater.counts[UpdateStatus.DONE] == 2
+
+
+POOL_SCRIPT = """
+import asyncio, sys
+from alice.service.coverage import ProcessCoveragePool
+
+async def main():
+    pool = ProcessCoveragePool(sys.argv[1])
+    await pool.start()
+    print(pool.worker_pid, flush=True)
+    await asyncio.sleep(60)
+
+if __name__ == "__main__":
+    asyncio.run(main())
+"""
+
+
+@pytest.mark.parametrize("start_method", ["forkserver", "fork"])
+async def test_the_worker_exits_when_the_daemon_is_killed(
+    tmp_path: Path, start_method: str
+) -> None:
+    script = tmp_path / "pool_owner.py"
+    script.write_text(POOL_SCRIPT, encoding="utf-8")
+    owner = await asyncio.create_subprocess_exec(
+        sys.executable, str(script), start_method, stdout=asyncio.subprocess.PIPE
+    )
+    assert owner.stdout is not None
+    async with asyncio.timeout(30):
+        worker_pid = int(await owner.stdout.readline())
+    owner.kill()  # SIGKILL: no shutdown code runs in the owner
+    await owner.wait()
+    assert await gone(worker_pid)
 
 
 async def test_close_stops_a_busy_worker() -> None:
