@@ -87,7 +87,7 @@ def build_c_harness(out: Path) -> Path | str:
     return exe
 
 
-def harnesses(out: Path) -> tuple[list[Harness], list[str]]:
+def harnesses(out: Path, only: list[str] | None) -> tuple[list[Harness], list[str]]:
     python = [sys.executable]
     found = [
         Harness("wire", [*python, str(ROOT / "fuzz" / "fuzz_wire.py")], "decoder"),
@@ -96,6 +96,8 @@ def harnesses(out: Path) -> tuple[list[Harness], list[str]]:
         Harness("telemetry", [*python, str(ROOT / "fuzz" / "fuzz_telemetry.py")], "loader"),
         Harness("template", [*python, str(ROOT / "fuzz" / "fuzz_template.py")], "loader"),
     ]
+    if only is not None and "c_decoder" not in only:
+        return found, []
     c_harness = build_c_harness(out)
     if isinstance(c_harness, str):
         return found, [c_harness]
@@ -138,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     write_seeds(args.out / "corpus")
-    found, notes = harnesses(args.out)
+    found, notes = harnesses(args.out, args.only)
     outcomes = []
     for harness in found:
         if args.only and harness.name not in args.only:
