@@ -389,7 +389,11 @@ class TaskGraph:
 
     async def _save(self, name: str) -> None:
         result = await asyncio.to_thread(self.store.save, self.bank.snapshot(name))
-        if not result.ok:
+        if result.ok:
+            self.loop_state.save_error = ""
+        else:
+            self.loop_state.save_error = result.error  # shown on /health until a save works
+            self.loop_state.saves_failed += 1
             log.error("%s", result.error)
 
     # ------------------------------------------------------------------ health

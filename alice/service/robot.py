@@ -63,6 +63,8 @@ class LoopState:
     frames_located: int = 0
     frame_to_command_ms: deque[float] = field(default_factory=lambda: deque(maxlen=3000))
     frame_size_px: tuple[int, int] | None = None
+    save_error: str = ""  # why the newest table save failed; "" once one succeeds
+    saves_failed: int = 0
 
 
 def percentile(values: Sequence[float], q: float) -> float | None:
@@ -170,6 +172,9 @@ class Robot:
                 ok=p.pool.worker_pid is not None,
                 detail=f"worker {p.pool.worker_pid}, {p.pool.restarts} restarts",
             ),
+            "store": ComponentHealth(
+                ok=not p.loop.save_error, detail=p.loop.save_error or "tables saved"
+            ),
         }
 
     def health(self) -> Health:
@@ -211,6 +216,12 @@ class Robot:
                 "frames from the PIC with a good CRC but a bad payload",
                 counter,
                 p.link.stats.rx_malformed,
+            ),
+            Metric(
+                "alice_store_save_failures_total",
+                "table saves that failed (disk full, read-only, permissions)",
+                counter,
+                p.loop.saves_failed,
             ),
             Metric("alice_nu_bar", "average rough coverage in use", gauge, p.bank.learner.nu_bar),
             Metric("alice_alpha_eff", "effective step size", gauge, p.bank.learner.alpha_eff),
