@@ -85,9 +85,18 @@ def test_sigstop_parks_servos_and_stops_watchdog_pings(
     wait_until(lambda: tracking(pic, time.monotonic() - 0.5), 20, "the PIC to be driven again")
     wait_until(lambda: service.status()["steps_total"] > steps_before + 20, 20, "control steps")
 
+    tripped_s = min(r["t_s"] for r in stalled if r["watchdog"] == WatchdogState.TRIPPED)
+    driven_again_s = min(r["t_s"] for r in pic.trace() if r["t_s"] > resumed_at_s and r["applied"])
+
     # nothing saved is lost
     steps_at_stop = service.status()["steps_total"]
     assert service.stop() == 0, service.logs()
     result = NpzTableStore(service.config["store"]["directory"]).load("rf_q_learning")
     assert result.status is LoadStatus.LOADED, result.reason
     assert result.tables is not None and result.tables.steps >= steps_at_stop
+    print(
+        f"PIC parked {(tripped_s - stopped_at_s) * 1e3:.0f} ms after SIGSTOP; no WATCHDOG=1 for "
+        f"{first_after - max(before):.2f} s; pings back "
+        f"{(first_after - resumed_at_s) * 1e3:.0f} ms "
+        f"and commands applied {(driven_again_s - resumed_at_s) * 1e3:.0f} ms after SIGCONT"
+    )
