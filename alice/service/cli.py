@@ -38,8 +38,14 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     return parser
 
 
+def _stop_before_start(signum: int, _frame: object) -> None:
+    """SIGTERM while the service is still importing: nothing to park or save yet."""
+    raise SystemExit(0)
+
+
 def run(args: argparse.Namespace) -> int:
     settings = load_settings(args.config, sim=args.sim)  # bad settings: exit 2 before anything
+    signal.signal(signal.SIGTERM, _stop_before_start)  # run_daemon installs the real handler
     logging.basicConfig(
         level=getattr(logging, args.log_level),
         stream=sys.stderr,

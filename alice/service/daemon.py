@@ -80,6 +80,8 @@ class TaskGraph:
         telemetry: TelemetrySink,
         pool: ProcessCoveragePool,
         notifier: SystemdNotifier,
+        *,
+        stop: asyncio.Event | None = None,
     ) -> None:
         self.settings = settings
         self.clock = MonotonicClock()
@@ -124,7 +126,7 @@ class TaskGraph:
         self._waiting: dict[tuple[str, int], FinishedEpisode] = {}
         self._save_names: set[str] = set()
         self._save_wanted = asyncio.Event()
-        self._stop = asyncio.Event()
+        self._stop = stop if stop is not None else asyncio.Event()
         # The stage loops also end on this flag: on Python 3.11 ``asyncio.wait_for`` (inside
         # ``Latest.wait_newer``) can swallow the task group's one cancellation when a value
         # arrives at the same moment, and the loop would then run on for ever.
@@ -134,7 +136,7 @@ class TaskGraph:
         self._tilt_range = _step_range(settings.servo.limits.tilt)
         self.server: UvicornApiServer | None = None
         self._socket: socket.socket | None = None
-        self.api_token_note = ""
+        self.api_token_note = ""  # the token, when generated for this run (printed once)
 
     # ------------------------------------------------------------------ start-up
     async def prepare(self) -> None:
@@ -153,8 +155,9 @@ class TaskGraph:
             app = create_app(self.robot, self.settings.api, token)
             self.server = build_server(app, self.settings.api)
             self._socket = self.server.bind()  # a port in use fails here, before READY
+            self.server.config.load()  # uvicorn's set-up now, not during the first servo cycles
             if token.generated:
-                self.api_token_note = f"token for this run: {token.value}"
+                self.api_token_note = token.value
 
     async def _load_tables(self) -> None:
         for name in (
@@ -440,12 +443,15 @@ def describe(graph: TaskGraph, settings: AliceSettings) -> str:
     """What an operator reads when the daemon is up: where to watch it and steer it."""
     lines = [f"alice: running ({graph.devices.description})"]
     if graph.server is not None:
-        port = graph.server.bound_port
-        lines.append(
-            f"  control API   http://{settings.api.host}:{port}  (docs: /docs, live view: /view)"
-        )
+        url = f"http://{settings.api.host}:{graph.server.bound_port}"
+        lines.append(f"  control API   {url}  (docs: {url}/docs, live view: {url}/view)")
+        token = graph.api_token_note or "$ALICE_API_TOKEN"
         if graph.api_token_note:
-            lines.append(f"  API {graph.api_token_note}")
+            lines.append(f"  API token     {token} (for this run only)")
+        lines.append(
+            f"  switch it     curl -X PUT -H 'Authorization: Bearer {token}' -H 'Content-Type: "
+            f'application/json\' -d \'{{"name": "sarsa"}}\' {url}/controller'
+        )
     tele = settings.telemetry
     if tele.enabled:
         lines.append(f"  telemetry     Zenoh keys alice/{tele.robot_id}/**")
@@ -460,23 +466,22 @@ async def run_daemon(
     """The whole service: devices up, READY, stages until SIGTERM/SIGINT, clean shutdown."""
     loop = asyncio.get_running_loop()
     notifier = SystemdNotifier.from_environ()
-    pool = ProcessCoveragePool(settings.coverage.start_method)
-    await pool.start()  # before Zenoh and OpenCV start threads: the fork server forks clean
-    graph: TaskGraph | None = None
+    stop_requested = asyncio.Event()  # a signal during start-up stops right after it
 
     def stop(signame: str) -> None:
         log.info("%s received: shutting down", signame)
-        if graph is not None:
-            graph.request_stop()
+        stop_requested.set()
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop, sig.name)
+    pool = ProcessCoveragePool(settings.coverage.start_method)
     try:
+        await pool.start()  # before Zenoh and OpenCV start threads: the fork server forks clean
         async with (
             open_devices(settings) as devices,
             telemetry_sink(settings.telemetry) as telemetry,
         ):
-            graph = TaskGraph(settings, devices, telemetry, pool, notifier)
+            graph = TaskGraph(settings, devices, telemetry, pool, notifier, stop=stop_requested)
             await graph.prepare()
             run = asyncio.create_task(graph.run(), name="task-graph")
             await asyncio.sleep(0)
