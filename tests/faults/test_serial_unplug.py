@@ -43,6 +43,16 @@ def driven_since(pic: PicProcess, since_s: float) -> list[dict[str, Any]]:
     return recent if ok else []
 
 
+def away_from_park(pic: PicProcess) -> bool:
+    """The newest applied command is more than twice the slew limit from park."""
+    frames = applied_frames(pic.trace()[-10:])
+    if not frames:
+        return False
+    limits = pic.latest()["limits"]
+    pulses = frames[-1][1]
+    return any(abs(p - lim[2]) > 2 * lim[3] for p, lim in zip(pulses, limits, strict=True))
+
+
 def test_device_vanishes_for_2_s_and_returns(
     alice_service: ServiceFactory, pic: PicProcess
 ) -> None:
@@ -50,6 +60,8 @@ def test_device_vanishes_for_2_s_and_returns(
     wait_until(lambda: driven_since(pic, time.monotonic() - 0.5), 20, "the PIC to be driven")
     wait_until(lambda: service.status()["steps_total"] > 20, 20, "control steps")
 
+    # unplug while the camera is turned well away from park, so a jump would show
+    wait_until(lambda: away_from_park(pic), 20, "the servos to be away from park")
     unplugged_at_s = time.monotonic()
     pic.command(f"unplug {UNPLUG_S:g}")
     back = wait_until(
