@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-stamp
 SEEDS  ?= 5
 OUT    ?= out/table1
 
-.PHONY: run test lint typecheck pytest table1 sweep bench fuzz clean help
+.PHONY: run test lint typecheck pytest table1 sweep bench fuzz soak clean help
 
 help:
 	@echo "make run    - start the onboard service in simulation (alice run --sim; Ctrl-C stops it)"
@@ -16,6 +16,7 @@ help:
 	@echo "make test   - run the whole test suite (lint, types, unit + integration tests)"
 	@echo "make bench  - run the benchmark scripts (numbers go in docs/BENCHMARKS.md)"
 	@echo "make fuzz   - coverage-guided fuzzers (FUZZ_DECODER_RUNS, FUZZ_LOADER_RUNS, FUZZ_SECONDS)"
+	@echo "make soak   - the simulated robot under load for SOAK_S seconds (default 600; docs/RELIABILITY.md)"
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -55,6 +56,13 @@ fuzz: $(STAMP)
 	$(PY) -c 'import atheris' 2>/dev/null || $(PY) -m pip install -q -e '.[fuzz]'
 	$(PY) fuzz/run.py --decoder-runs $(FUZZ_DECODER_RUNS) --loader-runs $(FUZZ_LOADER_RUNS) \
 	  --seconds $(FUZZ_SECONDS)
+
+# Soak (docs/RELIABILITY.md, "Soak"): telemetry, API load and short episodes for SOAK_S
+# seconds; fails on errors or RSS growth. CI runs a 60 s version (tests/faults/test_soak_short.py).
+SOAK_S ?= 600
+soak: $(STAMP)
+	mkdir -p build
+	$(PY) benchmarks/soak.py --seconds $(SOAK_S) --json build/soak.json
 
 clean:
 	rm -rf $(VENV) build out .pytest_cache .mypy_cache .ruff_cache
