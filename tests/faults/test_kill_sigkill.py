@@ -1,0 +1,105 @@
+"""Fault row: the process is killed with SIGKILL at random moments (≥ 50 times).
+
+Expected: the saved tables always load; at most the running episode is lost. Episodes are
+short (T_min 5, T_max 15 steps: one ends every 0.1–0.6 s), so the daemon saves every
+fraction of a second and the kills land before, between and during saves. The same
+virtual PIC process serves every run. After each kill:
+
+- every ``.npz`` in the store loads with ``LoadStatus.LOADED`` (none is ever rejected or
+  moved aside), and the steps and episodes it records never go backwards;
+- what is lost is at most one episode: the steps the service had taken (read from the API
+  just before the kill, on top of what was saved when the run started) exceed the saved
+  steps by no more than T_max plus a slack for the coverage update and the fsync;
+- the next run loads the file (its log says so) and goes on from it.
+
+Every fifth kill lands at a random moment of the start-up instead (while the tables load).
+
+``ALICE_FAULT_KILLS`` sets the number of kills (default 50).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from alice.service.store import LearnedTables, LoadStatus, NpzTableStore
+from tests.faults.conftest import PicProcess, ServiceFactory
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
+
+KILLS = int(os.environ.get("ALICE_FAULT_KILLS", "50"))
+CONTROLLER = "rf_q_learning"
+T_MIN_STEPS, T_MAX_STEPS = 5, 15
+SLACK_STEPS = 50  # 1 s of steps: coverage round trip + save thread + fsync on a busy VM
+
+
+def saved(store: NpzTableStore) -> LearnedTables | None:
+    """The saved tables of CONTROLLER (None before the first save); any rejection fails."""
+    result = store.load(CONTROLLER)
+    if result.status is LoadStatus.MISSING:
+        return None
+    assert result.status is LoadStatus.LOADED, f"{result.status.name}: {result.reason}"
+    assert result.tables is not None
+    return result.tables
+
+
+def test_sigkill_at_random_moments_never_loses_saved_tables(
+    alice_service: ServiceFactory, pic: PicProcess, tmp_path: Path
+) -> None:
+    rng = random.Random(20081)
+    overrides = {
+        "learning": {"t_min": T_MIN_STEPS, "t_max": T_MAX_STEPS},
+        "loop": {"controller": CONTROLLER},
+        # fork, not the default fork server: one interpreter start less per run (the
+        # coverage worker has nothing to do with saving; the other rows use the default)
+        "coverage": {"start_method": "fork"},
+    }
+    store_dir = tmp_path / "state"
+    store_dir.mkdir()
+    store = NpzTableStore(store_dir)
+    before = saved(store)
+    interrupted_saves = 0
+    for kill in range(KILLS):
+        early = kill % 5 == 4  # every fifth kill lands during start-up (loading the tables)
+        service = alice_service(overrides, wait_ready=not early)
+        status: dict[str, Any] | None = None
+        if early:
+            time.sleep(rng.uniform(0.3, 2.5))
+        else:
+            logs = service.logs(10**9)
+            if before is not None:
+                assert "loaded rf_q_learning tables" in logs, "the saved tables were not loaded"
+            assert "tables not loaded" not in logs, logs
+            time.sleep(rng.uniform(0.2, 1.0))
+            status = service.status()
+        service.kill()
+
+        interrupted_saves += any(p.name.startswith(f".{CONTROLLER}") for p in store_dir.iterdir())
+        after = saved(store)
+        assert not list(store_dir.glob("*.corrupt-*")), f"kill {kill}: a file was moved aside"
+        base_steps = 0 if before is None else before.steps
+        base_episodes = 0 if before is None else before.episodes
+        if after is None:
+            assert before is None, f"kill {kill}: the saved file disappeared"
+            lost_steps = 0 if status is None else status["steps_total"]
+            assert lost_steps <= T_MAX_STEPS + SLACK_STEPS, f"kill {kill}: nothing saved"
+            continue
+        assert after.steps >= base_steps and after.episodes >= base_episodes, f"kill {kill}"
+        if status is not None:
+            taken_steps = base_steps + status["steps_total"]
+            lost_steps = taken_steps - after.steps
+            assert lost_steps <= T_MAX_STEPS + SLACK_STEPS, (
+                f"kill {kill}: {lost_steps} steps lost (saved {after.steps}, taken {taken_steps})"
+            )
+            assert after.episodes >= base_episodes + status["episode"] - 1, f"kill {kill}"
+        before = after
+    assert before is not None and before.episodes >= KILLS // 2, "too few episodes to mean much"
+    print(
+        f"{KILLS} kills ({KILLS // 5} during start-up): {before.episodes} episodes and "
+        f"{before.steps} steps saved in the end, {interrupted_saves} kills interrupted a save"
+    )
