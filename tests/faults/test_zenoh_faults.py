@@ -29,7 +29,7 @@ from tests.faults.conftest import AliceService, ServiceFactory, free_port, wait_
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 ROBOT = "faults"
-WINDOW_S = 3.0
+WINDOW_S = 2.0
 
 ROUTER = textwrap.dedent(
     """
