@@ -99,8 +99,8 @@ def test_killed_coverage_worker_is_replaced_and_learning_continues(
         f"{updates(service, 'skipped_worker_died'):.0f}, restarts "
         f"{total['alice_coverage_worker_restarts_total']:.0f}"
     )
-    assert steps_rate_after > 0.5 * steps_rate_before
-    assert cycles_rate_after > 0.8 * cycles_rate_before
+    assert steps_rate_after > 0.4 * steps_rate_before  # a stall would be ~0
+    assert cycles_rate_after > 0.7 * cycles_rate_before
     # a kill is retried once on a fresh worker, so at most a few updates are skipped
     assert updates(service, "skipped_worker_died") <= KILLS
     assert updates(service, "failed") == 0

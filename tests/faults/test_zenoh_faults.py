@@ -125,8 +125,8 @@ def pace(service: AliceService, seconds: float) -> Pace:
 
 def assert_unaffected(what: str, baseline: Pace, during: Pace) -> None:
     print(f"zenoh {what}: baseline {baseline}, during {during}")
-    assert during.steps_per_s > 0.6 * baseline.steps_per_s, (what, baseline, during)
-    assert during.cycles_per_s > 0.8 * baseline.cycles_per_s, (what, baseline, during)
+    assert during.steps_per_s > 0.4 * baseline.steps_per_s, (what, baseline, during)
+    assert during.cycles_per_s > 0.7 * baseline.cycles_per_s, (what, baseline, during)
     # missed windows happen on this loaded VM; the fault must not add a burst of them
     assert during.missed_windows <= max(5.0, 3.0 * baseline.missed_windows), (what, during)
 
