@@ -29,6 +29,7 @@ import math
 import os
 import re
 import tempfile
+import tokenize
 import zipfile
 import zlib
 from collections.abc import Callable, Mapping
@@ -189,12 +190,17 @@ def _check_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo) -> None:
         if not magic.startswith(np.lib.format.MAGIC_PREFIX):
             return  # np.load hands such a member over as raw bytes: non-numeric, refused later
         version = (magic[-2], magic[-1])
-        if version == (1, 0):
-            shape, _, dtype = np.lib.format.read_array_header_1_0(member)
-        elif version == (2, 0):
-            shape, _, dtype = np.lib.format.read_array_header_2_0(member)
-        else:
+        if version not in ((1, 0), (2, 0)):
             raise ValueError(f"member {name!r} is .npy version {version}, not 1.0/2.0")
+        try:
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(member)
+            else:
+                shape, _, dtype = np.lib.format.read_array_header_2_0(member)
+        except (tokenize.TokenError, SyntaxError, RecursionError) as exc:
+            # numpy retries a header that does not parse through ``tokenize``, whose
+            # errors are not ValueErrors (found by fuzz/fuzz_store.py)
+            raise ValueError(f"member {name!r} has a malformed .npy header ({exc})") from None
         data_bytes = info.file_size - member.tell()
     if dtype.hasobject:
         raise ValueError(f"member {name!r} holds Python objects")

@@ -253,6 +253,7 @@ def with_flags(data: bytes, compress_type: int | None = None, encrypted: bool = 
         ("nested-extra", "'extra' holds values that are not text or numbers"),  # accepted
         ("directory-offset", "not a readable table archive"),  # OSError: file "unreadable"
         ("zip-version-7.5", "zip file version 7.5"),  # NotImplementedError (found by atheris)
+        ("npy-header-unclosed", "malformed .npy header"),  # TokenError (found by atheris)
     ],
 )
 def test_files_that_crashed_the_loader_are_rejected(tmp_path: Path, kind: str, reason: str) -> None:
@@ -276,6 +277,11 @@ def test_files_that_crashed_the_loader_are_rejected(tmp_path: Path, kind: str, r
         start = raw.find(b"meta.npy") + len(b"meta.npy")
         raw[start + 5 : start + 40] = b"\xff" * 35
         data = bytes(raw)
+    elif kind == "npy-header-unclosed":
+        header = b"{'descr': '<f8', 'fortran_order': False, 'shape': ((9, 12),}"
+        header = header.ljust(118) + b"\n"  # magic (6) + version (2) + length (2) + 118 = 128
+        members["q.npy"] = b"\x93NUMPY\x01\x00" + len(header).to_bytes(2, "little") + header
+        data = archive(members)
     elif kind == "zip-version-7.5":
         raw = bytearray(archive(members))
         central = raw.find(b"PK\x01\x02")
