@@ -1,7 +1,7 @@
 """Run every coverage-guided fuzzer for a bounded number of inputs: ``make fuzz``.
 
-Python harnesses (atheris): the wire decoder and both receivers, the config loader, the
-saved-table loader, the telemetry decoders and the template upload check. C harness
+Python harnesses (atheris): the wire decoder alone, the decoder with both receivers, the
+config loader, the saved-table loader, the telemetry decoders and the template check. C harness
 (libFuzzer, ``clang -fsanitize=fuzzer,address,undefined``): the reference decoder in
 ``firmware_proto/c``, when clang is installed (``apt-get install -y clang``).
 
@@ -52,7 +52,7 @@ def write_seeds(corpus: Path) -> None:
     from alice.service.store import LearnedTables, NpzTableStore
     from alice.service.telemetry_schema import StateRecord
 
-    for name in ("wire", "c_decoder", "config", "store", "telemetry", "template"):
+    for name in ("decoder", "wire", "c_decoder", "config", "store", "telemetry", "template"):
         (corpus / name).mkdir(parents=True, exist_ok=True)
     (corpus / "config" / "alice.toml").write_bytes((ROOT / "deploy" / "alice.toml").read_bytes())
     with tempfile.TemporaryDirectory() as tmp:
@@ -67,6 +67,7 @@ def write_seeds(corpus: Path) -> None:
     body = bytes((1, 7, 1, 1))  # HELLO, seq 7, version 1: a valid frame in line noise
     hello = b"\xa5" + body + binascii.crc_hqx(body, 0xFFFF).to_bytes(2, "little")
     (corpus / "wire" / "hello").write_bytes(b"\x00" + hello)
+    (corpus / "decoder" / "hello").write_bytes(b"\x01" + hello)
     (corpus / "c_decoder" / "hello").write_bytes(b"\x01" + hello)
 
 
@@ -90,6 +91,7 @@ def build_c_harness(out: Path) -> Path | str:
 def harnesses(out: Path, only: list[str] | None) -> tuple[list[Harness], list[str]]:
     python = [sys.executable]
     found = [
+        Harness("decoder", [*python, str(ROOT / "fuzz" / "fuzz_decoder.py")], "decoder"),
         Harness("wire", [*python, str(ROOT / "fuzz" / "fuzz_wire.py")], "decoder"),
         Harness("config", [*python, str(ROOT / "fuzz" / "fuzz_config.py")], "loader"),
         Harness("store", [*python, str(ROOT / "fuzz" / "fuzz_store.py")], "loader"),
