@@ -154,6 +154,7 @@ async def open_devices(
                 servo_pose(positions, settings), target, settings.sim.camera, clock
             )
             camera = sim_camera
+            stack.push_async_callback(sim_camera.aclose)
             if settings.sim.camera_fault_file is not None:
                 # The production camera supervision around the simulated frames.
                 switch = FaultSwitch(settings.sim.camera_fault_file)
@@ -166,7 +167,6 @@ async def open_devices(
         else:
             opencv = OpenCvCamera(settings.devices.camera_source, settings.devices.opencv)
             camera = await stack.enter_async_context(opencv)
-        stack.push_async_callback(camera.aclose)
         description = (
             f"camera: {settings.devices.camera}"
             f"{'' if settings.devices.camera == 'sim' else ' ' + settings.devices.camera_source}"
