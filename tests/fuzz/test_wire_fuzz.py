@@ -19,7 +19,6 @@ import binascii
 import shutil
 import struct
 import subprocess
-from collections.abc import Iterator
 from dataclasses import astuple
 from pathlib import Path
 
@@ -183,7 +182,7 @@ def expected_parse(seq: int, type_code: int, payload: bytes) -> tuple[str, objec
 def flat(values: tuple[object, ...]) -> tuple[int, ...]:
     out: list[int] = []
     for v in values:
-        out.extend(v if isinstance(v, tuple) else (v,))  # type: ignore[arg-type]
+        out.extend(v if isinstance(v, tuple) else (v,))
     return tuple(out)
 
 
@@ -209,13 +208,8 @@ def test_valid_frames_in_noise_reach_message_handling_intact(
         else:
             assert not isinstance(message, Malformed)
             assert int(message.TYPE) == raw.type_code
-            assert flat(astuple(message)) == detail  # type: ignore[call-overload]
+            assert flat(astuple(message)) == detail
             assert message.pack() == raw.payload
-
-
-def pic_frames(parts: list[tuple[bytes, bytes]]) -> Iterator[bytes]:
-    for noise, f in parts:
-        yield noise + f
 
 
 @settings(max_examples=120, deadline=None, derandomize=True)
@@ -228,7 +222,7 @@ def test_the_host_link_takes_any_pic_stream_and_keeps_the_newest_status(
 ) -> None:
     link = SerialLink(ServoSettings(device="/dev/null-fuzz"))
     port = _Port(link)  # what the asyncio serial transport calls with received bytes
-    stream = b"".join(pic_frames(parts))
+    stream = b"".join(noise + f for noise, f in parts)
     start = 0
     for point in [*sorted(c % (len(stream) + 1) for c in cuts), len(stream)]:
         port.data_received(stream[start:point])
