@@ -1,7 +1,7 @@
 """Fault row: the process is killed with SIGKILL at random moments (≥ 50 times).
 
 Expected: the saved tables always load; at most the running episode is lost. Episodes are
-short (T_min 5, T_max 15 steps: one ends every 0.1–0.6 s), so the daemon saves every
+short (T_min 3, T_max 8 steps: one ends every 0.1–0.3 s), so the daemon saves every
 fraction of a second and the kills land before, between and during saves. The same
 virtual PIC process serves every run. After each kill:
 
@@ -12,7 +12,9 @@ virtual PIC process serves every run. After each kill:
   steps by no more than T_max plus a slack for the coverage update and the fsync;
 - the next run loads the file (its log says so) and goes on from it.
 
-Every fifth kill lands at a random moment of the start-up instead (while the tables load).
+Of every five kills two land at a random moment of the run, two the instant a save's
+temporary file appears (in the middle of the save), one during the start-up (while the
+tables load).
 
 ``ALICE_FAULT_KILLS`` sets the number of kills (default 50).
 """
@@ -28,14 +30,33 @@ from typing import Any
 import pytest
 
 from alice.service.store import LearnedTables, LoadStatus, NpzTableStore
-from tests.faults.conftest import PicProcess, ServiceFactory
+from tests.faults.conftest import PicProcess, ServiceFactory, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
 KILLS = int(os.environ.get("ALICE_FAULT_KILLS", "50"))
 CONTROLLER = "rf_q_learning"
-T_MIN_STEPS, T_MAX_STEPS = 5, 15
-SLACK_STEPS = 50  # 1 s of steps: coverage round trip + save thread + fsync on a busy VM
+T_MIN_STEPS, T_MAX_STEPS = 3, 8
+SLACK_STEPS = 20  # 0.4–0.8 s of steps: coverage round trip + save thread + fsync
+RUN_STEPS = T_MAX_STEPS + SLACK_STEPS + 4  # a run takes more: losing it all would show
+# when each kill lands: a random moment of the run, the instant a save's temporary file
+# appears (between mkstemp and rename), or a random moment of the start-up
+MOMENTS = (
+    "random",
+    "mid-save",
+    "random",
+    "mid-save",
+    "start-up",
+)  # 1 s of steps: coverage round trip + save thread + fsync on a busy VM
+
+
+def wait_for_a_save(directory: Path, timeout_s: float) -> None:
+    """Return as soon as a save's temporary file exists (or after ``timeout_s``)."""
+    deadline_s = time.monotonic() + timeout_s
+    while time.monotonic() < deadline_s:
+        if any(name.endswith(".tmp") for name in os.listdir(directory)):
+            return
+        time.sleep(0.0005)
 
 
 def saved(store: NpzTableStore) -> LearnedTables | None:
@@ -64,19 +85,25 @@ def test_sigkill_at_random_moments_never_loses_saved_tables(
     store = NpzTableStore(store_dir)
     before = saved(store)
     interrupted_saves = 0
+    worst_lost_steps = 0
     for kill in range(KILLS):
-        early = kill % 5 == 4  # every fifth kill lands during start-up (loading the tables)
-        service = alice_service(overrides, wait_ready=not early)
+        moment = MOMENTS[kill % len(MOMENTS)]
+        service = alice_service(overrides, wait_ready=moment != "start-up")
         status: dict[str, Any] | None = None
-        if early:
+        if moment == "start-up":
             time.sleep(rng.uniform(0.3, 2.5))
         else:
             logs = service.logs(10**9)
             if before is not None:
                 assert "loaded rf_q_learning tables" in logs, "the saved tables were not loaded"
             assert "tables not loaded" not in logs, logs
-            time.sleep(rng.uniform(0.2, 1.0))
+            wait_until(
+                lambda s=service: s.status()["steps_total"] >= RUN_STEPS, 30, "control steps"
+            )
+            time.sleep(rng.uniform(0.0, 0.4))
             status = service.status()
+            if moment == "mid-save":
+                wait_for_a_save(store_dir, 3.0)
         service.kill()
 
         interrupted_saves += any(p.name.startswith(f".{CONTROLLER}") for p in store_dir.iterdir())
@@ -93,6 +120,7 @@ def test_sigkill_at_random_moments_never_loses_saved_tables(
         if status is not None:
             taken_steps = base_steps + status["steps_total"]
             lost_steps = taken_steps - after.steps
+            worst_lost_steps = max(worst_lost_steps, lost_steps)
             assert lost_steps <= T_MAX_STEPS + SLACK_STEPS, (
                 f"kill {kill}: {lost_steps} steps lost (saved {after.steps}, taken {taken_steps})"
             )
@@ -100,6 +128,7 @@ def test_sigkill_at_random_moments_never_loses_saved_tables(
         before = after
     assert before is not None and before.episodes >= KILLS // 2, "too few episodes to mean much"
     print(
-        f"{KILLS} kills ({KILLS // 5} during start-up): {before.episodes} episodes and "
-        f"{before.steps} steps saved in the end, {interrupted_saves} kills interrupted a save"
+        f"{KILLS} kills: {before.episodes} episodes and "
+        f"{before.steps} steps saved in the end, {interrupted_saves} kills interrupted a save, "
+        f"at most {worst_lost_steps} steps lost (bound {T_MAX_STEPS + SLACK_STEPS})"
     )
