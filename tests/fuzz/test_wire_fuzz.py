@@ -16,6 +16,7 @@ framing layer. This adds what it leaves out:
 from __future__ import annotations
 
 import binascii
+import random
 import shutil
 import struct
 import subprocess
@@ -132,23 +133,50 @@ hostile_streams = st.lists(st.one_of(byte_soup, valid_frames, damaged_frames), m
 )
 
 
-@settings(max_examples=150, deadline=None, derandomize=True)
-@given(
-    st.lists(
-        st.tuples(hostile_streams, st.lists(st.integers(0, 600), max_size=12)),
-        min_size=1,
-        max_size=8,
-    )
-)
-def test_three_decoders_agree_on_hostile_streams(
-    c_decoder: Path, cases: list[tuple[bytes, list[int]]]
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(hostile_streams, st.lists(st.integers(0, 600), max_size=12))
+def test_the_python_decoder_follows_the_spec_on_hostile_streams(
+    stream: bytes, cuts: list[int]
 ) -> None:
-    streams = [stream for stream, _ in cases]
-    for (stream, cuts), from_c in zip(cases, c_decode_all(c_decoder, streams), strict=True):
+    expected = spec_decode(stream)
+    assert python_decode(stream, cuts) == expected
+    assert expected[2] <= 6 + MAX_PAYLOAD
+
+
+def random_hostile_stream(rng: random.Random) -> bytes:
+    """The same mix as ``hostile_streams``, drawn from a seeded generator so thousands of
+    streams go to the C decoder in one process."""
+    parts = []
+    for _ in range(rng.randrange(13)):
+        kind = rng.randrange(3)
+        if kind == 0:
+            soup = [
+                rng.choice((SOF, rng.randrange(MAX_PAYLOAD + 3), rng.randrange(256)))
+                for _ in range(rng.randrange(41))
+            ]
+            parts.append(bytes(soup))
+            continue
+        payload = rng.randbytes(rng.randrange(MAX_PAYLOAD + 1))
+        f = bytearray(frame(rng.randrange(256), rng.randrange(256), payload))
+        if kind == 2:
+            f[rng.randrange(len(f))] ^= 1 << rng.randrange(8)
+        parts.append(bytes(f))
+    return b"".join(parts)
+
+
+def test_c_python_and_spec_decoders_agree_on_hostile_streams(c_decoder: Path) -> None:
+    rng = random.Random(20261214)
+    streams = [random_hostile_stream(rng) for _ in range(3000)]
+    from_c = c_decode_all(c_decoder, streams)
+    assert len(from_c) == len(streams)
+    emitted = errors = 0
+    for stream, c_result in zip(streams, from_c, strict=True):
         expected = spec_decode(stream)
-        assert python_decode(stream, cuts) == expected
-        assert from_c == expected
-        assert expected[2] <= 6 + MAX_PAYLOAD
+        assert c_result == expected, stream.hex()
+        assert python_decode(stream, [rng.randrange(600) for _ in range(8)]) == expected
+        emitted += len(expected[0])
+        errors += sum(expected[1])
+    assert emitted > 3000 and errors > 3000  # the mix exercised both paths
 
 
 def typed_frame(seq: int, type_code: int, values: list[int], size: int | None) -> bytes:
