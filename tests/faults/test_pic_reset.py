@@ -74,9 +74,11 @@ def test_pic_reset_mid_run_is_detected_and_limits_resent(
 
     # detected: the daemon logs the latched fault and restarts the session
     wait_until(lambda: "restarting the session" in service.logs(10**9), 5, "the log line")
-    # every sample after the reset either still shows the fault or the host's own settings:
-    # nothing was applied under the PIC's default limits
-    for record in (r for r in records if r["t_s"] > reset_at_s and r["resets"] > resets_before):
+    # nothing was applied under the PIC's default limits: every sample after the reset with
+    # commands applied shows the host's settings back. (The first sample with the new reset
+    # count is left out: the frames it lists may have been applied just before the reset.)
+    after_reset = [r for r in records if r["resets"] > resets_before]
+    for record in after_reset[1:]:
         if record["applied"]:
             assert configured_and_driven(record), record
 
