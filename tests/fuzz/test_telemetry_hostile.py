@@ -13,6 +13,7 @@ import asyncio
 import json
 import os
 import pickle
+import re
 import socket
 import time
 from pathlib import Path
@@ -30,6 +31,11 @@ from alice.service.telemetry_schema import RecordKind, StateRecord
 from alice.service.telemetry_settings import TelemetrySettings
 from alice.service.zenoh_config import ZenohSettings, open_session
 
+# what would turn received bytes into code or arbitrary objects
+LOADERS = re.compile(
+    r"\bimport (pickle|marshal|shelve|dill)\b|\bpickle\.loads?\(|\byaml\.load\("
+    r"|(?<![\w.])(eval|exec)\("
+)
 KINDS = ("state", "episode", "health", "frame", "alive", "other", "")
 JPEG_SOI = b"\xff\xd8"
 
@@ -229,13 +235,27 @@ def test_nothing_in_alice_can_run_what_it_receives() -> None:
     # only the operator's monitor subscribes, and no module deserialises code or objects.
     root = Path(__file__).resolve().parents[2] / "alice"
     subscriber_ok = {root / "service" / "monitor_cli.py"}
-    loaders = ("import pickle", "pickle.load", "marshal", "shelve", "eval(", "exec(", "yaml.load")
     offenders = []
     for path in sorted(root.rglob("*.py")):
         text = path.read_text(encoding="utf-8")
-        found = [n for n in loaders if n in text]
+        found = [m.group(0) for m in LOADERS.finditer(text)]
         if path not in subscriber_ok:
-            found += [n for n in ("declare_subscriber", "declare_queryable") if n in text]
+            found += re.findall(r"declare_subscriber|declare_queryable", text)
         offenders += [f"{path.relative_to(root)}: {n}" for n in found]
     assert offenders == []
     assert "allow_pickle=False" in (root / "service" / "store.py").read_text(encoding="utf-8")
+
+
+@pytest.mark.parametrize(
+    ("line", "caught"),
+    [
+        ("x = eval(payload)", True),
+        ("exec(code)", True),
+        ("import pickle", True),
+        ("obj = pickle.loads(sample)", True),
+        ("proc = await asyncio.create_subprocess_exec(cmd)", False),
+        ("np.load(path, allow_pickle=False)", False),
+    ],
+)
+def test_the_source_check_catches_loaders_only(line: str, caught: bool) -> None:
+    assert bool(LOADERS.search(line)) is caught
