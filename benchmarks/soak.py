@@ -18,10 +18,11 @@ At the end it stops the daemon with SIGTERM and reports:
 * errors: HTTP answers other than 200, ERROR lines / tracebacks in the daemon's log, invalid
   telemetry, updates that failed, a non-zero exit.
 
-Exit status: 1 on any error or when RSS grows beyond ``--max-rss-growth-mib`` (absolute,
-after the warm-up) *and* ``--max-rss-slope-mib-per-h``; 0 otherwise. Missed windows are
-reported, not failed on (the machine is usually shared; ``--max-missed-windows N`` makes
-them fail).
+Exit status: 1 on any error or when RSS grows beyond ``--max-rss-growth-mib`` after the
+warm-up (first 30 %, at most 60 s) *and* still grows faster than ``--max-rss-slope-mib-per-h``
+over the last half (a leak keeps growing; buffers filling up early do not); 0 otherwise.
+Missed windows are reported, not failed on (the machine is usually shared;
+``--max-missed-windows N`` makes them fail).
 """
 
 from __future__ import annotations
@@ -323,6 +324,7 @@ def summarise(
         "max": max((r for _, r, _ in rss), default=0.0),
         "growth_after_warm_up": growth,
         "slope_mib_per_h": slope_per_h(after_warm),
+        "slope_last_half_mib_per_h": slope_per_h([(t, r) for t, r, _ in rss if t >= elapsed_s / 2]),
         "with_workers_end": rss[-1][2] if rss else 0.0,
         "with_workers_slope_mib_per_h": slope_per_h(after_warm_total),
     }
@@ -341,9 +343,10 @@ def summarise(
         failures.append("no control steps or no episodes seen")
     if (
         growth > args.max_rss_growth_mib
-        and rss_stats["slope_mib_per_h"] > args.max_rss_slope_mib_per_h
+        and rss_stats["slope_last_half_mib_per_h"] > args.max_rss_slope_mib_per_h
     ):
-        failures.append(f"RSS grew {growth:.1f} MiB ({rss_stats['slope_mib_per_h']:.1f} MiB/h)")
+        slope = rss_stats["slope_last_half_mib_per_h"]
+        failures.append(f"RSS grew {growth:.1f} MiB, still {slope:.1f} MiB/h in the last half")
     missed = float(servo.get("missed_windows", float("nan")))
     if args.max_missed_windows is not None and not missed <= args.max_missed_windows:
         failures.append(f"{missed:.0f} missed windows > {args.max_missed_windows}")
@@ -402,7 +405,8 @@ def print_report(r: Report) -> None:
     )
     print(
         f"  RSS {rss['start']:.1f} → {rss['end']:.1f} MiB (max {rss['max']:.1f}); after warm-up "
-        f"growth {rss['growth_after_warm_up']:+.1f} MiB, slope {rss['slope_mib_per_h']:+.1f} MiB/h;"
+        f"growth {rss['growth_after_warm_up']:+.1f} MiB, slope {rss['slope_mib_per_h']:+.1f} MiB/h"
+        f" (last half {rss['slope_last_half_mib_per_h']:+.1f});"
         f" with workers {rss['with_workers_end']:.1f} MiB "
         f"({rss['with_workers_slope_mib_per_h']:+.1f} MiB/h)"
     )
