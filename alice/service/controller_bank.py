@@ -44,6 +44,7 @@ class FinishedEpisode:
 @dataclass(slots=True)
 class _Slot:
     learner: OnlineLearner
+    stepped: bool = False
     steps: int = 0
     reward_sum: float = 0.0
     error_sq_sum: float = 0.0
@@ -105,9 +106,11 @@ class ControllerBank:
         decision = slot.learner.step(offset_px)
         self.steps_total += 1
         slot.steps += 1
-        slot.episode_steps += 1
-        slot.reward_sum += decision.reward
-        slot.error_sq_sum += offset_px[0] ** 2 + offset_px[1] ** 2
+        if slot.stepped:  # the learner's very first step closes no transition
+            slot.episode_steps += 1
+            slot.reward_sum += decision.reward
+            slot.error_sq_sum += offset_px[0] ** 2 + offset_px[1] ** 2
+        slot.stepped = True
         if decision.episode_ended:
             self._finish(slot, "rule")
         elif self._end_requested:

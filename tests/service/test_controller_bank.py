@@ -52,7 +52,7 @@ def test_rule_ended_episodes_wait_with_their_ethogram() -> None:
     finished = bank.take_finished()
     assert finished is not None and finished.controller == "rf_sarsa"
     assert finished.reason == "rule"
-    assert 5 <= finished.length_steps <= 11
+    assert 5 <= finished.length_steps <= 10  # transitions: T_min ≤ length ≤ T_max
     assert finished.request is not None
     rows = finished.request.rows
     assert rows.shape[1] == 4 and 1 <= rows.shape[0] <= 3
@@ -66,6 +66,7 @@ def test_operator_end_closes_the_episode_with_its_rows_and_nu_bar_applies() -> N
     run(bank, 1)
     finished = bank.take_finished()
     assert finished is not None and finished.reason == "operator"
+    assert finished.length_steps == 31  # the 31st transition closed it
     assert finished.request is not None and finished.request.rows.shape == (6, 4)
     assert bank.take_finished() is None
     result = compute_nu_bar(finished.request)
