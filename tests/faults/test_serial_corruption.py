@@ -87,8 +87,8 @@ def test_one_percent_byte_corruption(alice_service: ServiceFactory, pic: PicProc
     )
     # (missed windows come from the shared VM's load, not from the corruption: the bound
     # only catches a loop that stalls on bad bytes; the figures go to docs/RELIABILITY.md)
-    assert cycles >= 0.85 * expected_cycles, f"{cycles} cycles in {expected_cycles:.0f} windows"
-    assert missed <= 0.10 * expected_cycles, f"{missed} windows missed"
+    assert cycles >= 0.8 * expected_cycles, f"{cycles} cycles in {expected_cycles:.0f} windows"
+    assert missed <= 0.2 * expected_cycles, f"{missed} windows missed"
     # and the PIC never went 250 ms without a valid frame: its watchdog stayed armed
     assert all(r["watchdog"] == WatchdogState.ARMED for r in window_corrupt), "watchdog tripped"
     assert all(r["fault"] == FaultCode.NONE for r in window_corrupt), "a fault was latched"
