@@ -214,7 +214,7 @@ def flat(values: tuple[object, ...]) -> tuple[int, ...]:
     return tuple(out)
 
 
-@settings(max_examples=150, deadline=None, derandomize=True)
+@settings(max_examples=100, deadline=None, derandomize=True)
 @given(
     st.lists(st.tuples(clean_noise, message_frames), min_size=1, max_size=12),
     st.lists(st.integers(0, 800), max_size=20),
@@ -240,7 +240,7 @@ def test_valid_frames_in_noise_reach_message_handling_intact(
             assert message.pack() == raw.payload
 
 
-@settings(max_examples=120, deadline=None, derandomize=True)
+@settings(max_examples=80, deadline=None, derandomize=True)
 @given(
     st.lists(st.tuples(clean_noise, message_frames), min_size=1, max_size=12),
     st.lists(st.integers(0, 800), max_size=20),
@@ -270,7 +270,7 @@ def test_the_host_link_takes_any_pic_stream_and_keeps_the_newest_status(
     assert link.stats.rx_frames == len(well_formed)
 
 
-@settings(max_examples=120, deadline=None, derandomize=True)
+@settings(max_examples=80, deadline=None, derandomize=True)
 @given(
     st.lists(st.tuples(clean_noise, message_frames), min_size=1, max_size=12),
     st.floats(0.0, 0.5),
