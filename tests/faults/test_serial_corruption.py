@@ -29,7 +29,8 @@ from tests.faults.conftest import (
 
 CORRUPT_S = float(os.environ.get("ALICE_FAULT_CORRUPT_S", "30"))
 PERIOD_S = 0.020
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(120 + 2 * CORRUPT_S)]
+BASELINE_S = 10.0
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(150 + 2 * CORRUPT_S)]
 
 
 def test_one_percent_byte_corruption(alice_service: ServiceFactory, pic: PicProcess) -> None:
@@ -40,8 +41,17 @@ def test_one_percent_byte_corruption(alice_service: ServiceFactory, pic: PicProc
         "the PIC to be driven",
     )
     wait_until(lambda: service.status()["steps_total"] > 20, 20, "control steps")
+    # the same loop without corruption first: the machine's own missed windows, for the doc
+    baseline = service.metrics()
+    baseline_s = time.monotonic()
+    time.sleep(BASELINE_S)
     before = pic.latest()
     metrics_before = service.metrics()
+    baseline_missed = (
+        metrics_before["alice_servo_missed_windows_total"]
+        - baseline["alice_servo_missed_windows_total"]
+    )
+    baseline_windows = (time.monotonic() - baseline_s) / PERIOD_S
     steps_before = service.status()["steps_total"]
 
     started_s = time.monotonic()
@@ -107,5 +117,7 @@ def test_one_percent_byte_corruption(alice_service: ServiceFactory, pic: PicProc
     assert result.tables is not None and result.tables.steps >= steps_at_stop
     print(
         f"{CORRUPT_S:g} s: {crc_errors} CRC errors at the PIC, {host_bad:.0f} at the host, "
-        f"{applied} of {cycles:.0f} frames applied, {missed:.0f} windows missed"
+        f"{applied} of {cycles:.0f} frames applied, {missed:.0f} of {expected_cycles:.0f} "
+        f"windows missed (without corruption just before: {baseline_missed:.0f} of "
+        f"{baseline_windows:.0f})"
     )
