@@ -23,6 +23,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 WATCHDOG_USEC = 1_000_000  # systemd would kill after 1 s without WATCHDOG=1
 STALL_S = 2.5
 PIC_WATCHDOG_MS = 250
+IN_FLIGHT_S = 0.1
 
 
 def tracking(pic: PicProcess, since_s: float) -> bool:
@@ -69,8 +70,10 @@ def test_sigstop_parks_servos_and_stops_watchdog_pings(
 
     # no keep-alive while stopped, for longer than systemd's timeout: it would fire
     pings = notify_socket.times_of("WATCHDOG=1")
-    before = [t for t in pings if t < stopped_at_s]
-    after = [t for t in pings if t > stopped_at_s]
+    # (a ping sent just before the stop may be read by our thread a moment after it)
+    settled_s = stopped_at_s + IN_FLIGHT_S
+    before = [t for t in pings if t < settled_s]
+    after = [t for t in pings if t > settled_s]
     assert before, "no WATCHDOG=1 before the stall"
     assert not [t for t in after if t < resumed_at_s], "a WATCHDOG=1 ping arrived while stopped"
     wait_until(
