@@ -85,8 +85,10 @@ class VisionSettings(BaseModel):
     template_w_px: int = Field(default=32, ge=8, le=640, description="lock-on region width")
     template_h_px: int = Field(default=40, ge=8, le=480, description="lock-on region height")
     search_radius_px: int | None = Field(default=12, ge=1, description="processed px; none = all")
-    lose_below: float = Field(default=0.5, ge=0.0, le=1.0)
-    regain_above: float = Field(default=0.7, ge=0.0, le=1.0)
+    # The locator's calibrated thresholds at ×4 (alice/vision/locator.py explains them; at ×2
+    # 0.5 / 0.6 separate the tower lattice from a target at its worst sampling phase).
+    lose_below: float = Field(default=0.25, ge=0.0, le=1.0)
+    regain_above: float = Field(default=0.4, ge=0.0, le=1.0)
 
 
 class LoopSettings(BaseModel):
