@@ -24,13 +24,14 @@ from __future__ import annotations
 import os
 import random
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from alice.service.store import LearnedTables, LoadStatus, NpzTableStore
-from tests.faults.conftest import PicProcess, ServiceFactory, wait_until
+from tests.faults.conftest import AliceService, PicProcess, ServiceFactory, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
@@ -48,6 +49,10 @@ MOMENTS = (
     "mid-save",
     "start-up",
 )  # 1 s of steps: coverage round trip + save thread + fsync on a busy VM
+
+
+def took_steps(service: AliceService, steps: int) -> bool:
+    return bool(service.status()["steps_total"] >= steps)
 
 
 def wait_for_a_save(directory: Path, timeout_s: float) -> None:
@@ -97,9 +102,7 @@ def test_sigkill_at_random_moments_never_loses_saved_tables(
             if before is not None:
                 assert "loaded rf_q_learning tables" in logs, "the saved tables were not loaded"
             assert "tables not loaded" not in logs, logs
-            wait_until(
-                lambda s=service: s.status()["steps_total"] >= RUN_STEPS, 30, "control steps"
-            )
+            wait_until(partial(took_steps, service, RUN_STEPS), 30, "control steps")
             time.sleep(rng.uniform(0.0, 0.4))
             status = service.status()
             if moment == "mid-save":
