@@ -136,6 +136,10 @@ class SerialLink:
         self._ready = False
         self._fault_seen = False
         self._unanswered_since_s: float | None = None
+        # Until the servo cycle sends its first frame, the link heartbeats by itself, so the
+        # PIC's watchdog does not park and latch during the host's start-up; from then on
+        # only the cycle feeds the watchdog (a stalled loop goes quiet and the PIC parks).
+        self._cycle_started = False
         self._connected = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self.stats = LinkStats()
@@ -169,7 +173,9 @@ class SerialLink:
         data = self._frame(SetTargets(pulse_us)) + self._frame(Heartbeat(host_cycle & 0xFFFF))
         if self._unanswered_since_s is None:
             self._unanswered_since_s = self._clock.now_s()
-        return self._write(data, frames=2)
+        sent = self._write(data, frames=2)
+        self._cycle_started = self._cycle_started or sent
+        return sent
 
     # --- lifecycle ----------------------------------------------------------------
     async def __aenter__(self) -> SerialLink:
@@ -414,6 +420,8 @@ class SerialLink:
             if self._fault_seen and self.settings.auto_clear_faults:
                 log.warning("PIC reports a latched fault; restarting the session")
                 await self._start_session()
+            if not self._cycle_started:
+                self._write(self._frame(Heartbeat(0)), frames=1)
             await asyncio.sleep(poll_s)
 
     async def run(self) -> None:
