@@ -43,8 +43,16 @@ pytest: $(STAMP)
 
 test: lint typecheck pytest
 
+# Every benchmark of docs/BENCHMARKS.md, one after another (about 15 minutes; the servo
+# and service runs are long on purpose). Run one alone with .venv/bin/python benchmarks/<name>.py.
 bench: $(STAMP)
 	$(PY) benchmarks/bench_engine.py
+	$(PY) benchmarks/bench_vision.py --repeats 2000
+	$(PY) benchmarks/bench_coverage.py
+	$(PY) benchmarks/bench_telemetry.py
+	$(PY) benchmarks/bench_api.py --seconds 5
+	$(PY) benchmarks/bench_servo.py --duration-s 60
+	$(PY) benchmarks/bench_service.py --seconds 60
 
 # Coverage-guided fuzzing (docs/RELIABILITY.md, "Hostile input"): atheris for the Python
 # decoder and loaders, libFuzzer + ASan/UBSan for the C decoder when clang is installed.
