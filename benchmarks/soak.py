@@ -421,7 +421,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=float(os.environ.get("SOAK_S", "600")))
     parser.add_argument("--status-hz", type=float, default=50.0)
     parser.add_argument("--sample-s", type=float, default=1.0, help="RSS sampling period")
-    parser.add_argument("--max-rss-growth-mib", type=float, default=8.0)
+    parser.add_argument("--max-rss-growth-mib", type=float, default=4.0)
     parser.add_argument("--max-rss-slope-mib-per-h", type=float, default=30.0)
     parser.add_argument("--max-missed-windows", type=float, default=None)
     parser.add_argument("--json", type=Path, default=None, help="write the full report here")

@@ -30,6 +30,9 @@ def test_soak_60s(tmp_path: Path) -> None:
             str(SOAK_S),
             "--json",
             str(report_path),
+            # a minute mostly shows the warm-up: judge growth loosely here, 4 MiB in make soak
+            "--max-rss-growth-mib",
+            "8",
         ],
         capture_output=True,
         text=True,
