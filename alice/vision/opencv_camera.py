@@ -62,9 +62,9 @@ class OpenCvCameraSettings(BaseModel):
     fps: float | None = Field(default=None, gt=0.0)
     fps_tolerance: float = Field(default=0.1, ge=0.0)
     # Defaults detect a stalled or frozen 30 fps camera within 200 ms (issue: the servos
-    # must hold on old news, not act on it): 150 ms of silence, or 5 identical frames.
+    # must hold on old news, not act on it): 150 ms of silence, or 4 identical frames.
     stale_after_ms: float = Field(default=150.0, gt=0.0)
-    frozen_after_frames: int = Field(default=5, ge=0)  # 0: never declare frozen
+    frozen_after_frames: int = Field(default=4, ge=0)  # 0: never declare frozen
     backoff_initial_s: float = Field(default=0.1, gt=0.0)
     backoff_max_s: float = Field(default=5.0, gt=0.0)
     max_stuck_readers: int = Field(default=3, ge=1)  # abandoned readers before giving up
