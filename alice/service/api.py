@@ -37,6 +37,7 @@ from alice import __version__
 from alice.errors import ConfigError
 from alice.service import prometheus
 from alice.service.api_access import ApiToken, check_bind, is_loopback, resolve_token
+from alice.service.api_hot import HotReads, Snapshot
 from alice.service.api_middleware import BodyLimit, RequestCounter
 from alice.service.api_models import (
     Ack,
@@ -131,20 +132,36 @@ def _token_first(token: ApiToken, failures: Counter[str]) -> Any:
     return answer
 
 
-def _read_routes(app: FastAPI, control: RobotControl) -> None:
+def _snapshots(control: RobotControl, max_age_s: float) -> dict[str, Snapshot]:
+    """The hot reads, served from pre-serialised snapshots (see ``alice.service.api_hot``)."""
+
+    def health() -> tuple[Health, int]:
+        snapshot = control.health()
+        return snapshot, 200 if snapshot.ok else 503
+
+    return {
+        "/health": Snapshot(health, max_age_s),
+        "/status": Snapshot(lambda: (control.status(), 200), max_age_s),
+    }
+
+
+def _snapshot_response(snapshot: Snapshot) -> Response:
+    answer = snapshot.answer()
+    return Response(answer.body, status_code=answer.status, media_type="application/json")
+
+
+def _read_routes(app: FastAPI, control: RobotControl, snapshots: dict[str, Snapshot]) -> None:
     kw: dict[str, Any] = {"tags": ["read"]}
 
     @app.get("/health", response_model=Health, responses={503: {"model": Health}}, **kw)
-    async def health(response: Response) -> Health:
+    async def health() -> Response:
         """Overall and per-stage health; 503 when something that matters is not ok."""
-        snapshot = control.health()
-        response.status_code = 200 if snapshot.ok else 503
-        return snapshot
+        return _snapshot_response(snapshots["/health"])
 
     @app.get("/status", response_model=Status, **kw)
-    async def status() -> Status:
+    async def status() -> Response:
         """What the robot is doing now."""
-        return control.status()
+        return _snapshot_response(snapshots["/status"])
 
     @app.get("/controller", response_model=ControllerState, **kw)
     async def get_controller() -> ControllerState:
@@ -361,17 +378,22 @@ def create_app(
         return template_limit if path == "/template" else settings.max_json_bytes
 
     app.add_middleware(BodyLimit, limit_for=limit_for)
+    hosts: list[str] | None = None
     if is_loopback(settings.host):
         # A loopback server answers only loopback names: a web page that rebinds its own
         # DNS name to 127.0.0.1 cannot read the robot's status or stream.
         hosts = sorted({*LOOPBACK_NAMES, settings.host.strip().lower()})
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=hosts, www_redirect=False)
     app.add_middleware(RequestCounter, counts=counts)
+    snapshots = _snapshots(control, settings.snapshot_max_age_s)
+    app.state.hot_snapshots = snapshots
+    app.state.request_counts = counts
+    app.state.allowed_hosts = hosts
     app.add_exception_handler(RequestValidationError, _token_first(token, failures))
     app.add_exception_handler(ControlRejectedError, _rejected_answer)
     # Routes go straight on the app: FastAPI builds an included router's routes lazily, on
     # the first request that reaches it, which stalled the event loop ~50 ms.
-    _read_routes(app, control)
+    _read_routes(app, control, snapshots)
     guard = _bearer_guard(token, failures)
     _learning_routes(app, control, guard)
     _target_routes(app, control, settings, guard)
@@ -385,10 +407,13 @@ class UvicornApiServer(uvicorn.Server):
 
     def __init__(self, app: FastAPI, settings: ApiSettings) -> None:
         config = uvicorn.Config(
-            app,
+            HotReads(
+                app, app.state.hot_snapshots, app.state.request_counts, app.state.allowed_hosts
+            ),
             host=settings.host,
             port=settings.port,
             lifespan="off",
+            http="httptools",  # C parser: ~0.3 ms less CPU per request than h11
             log_config=None,
             access_log=False,
             ws="none",
@@ -398,6 +423,7 @@ class UvicornApiServer(uvicorn.Server):
             timeout_graceful_shutdown=math.ceil(settings.graceful_shutdown_s),
         )
         super().__init__(config)
+        self.app = app  # the FastAPI application inside the hot-read layer
         self._settings = settings
         self._gate: StreamGate = app.state.stream_gate
         self.bound_port: int | None = None

@@ -40,6 +40,13 @@ class ApiSettings(BaseModel):
     max_stream_clients: int = Field(4, ge=1, le=64)
     max_connections: int = Field(32, ge=4, le=1024, description="beyond this uvicorn says 503")
     graceful_shutdown_s: float = Field(2.0, gt=0.0, le=30.0)
+    snapshot_max_age_s: float = Field(
+        0.02,
+        ge=0.0,
+        le=10.0,
+        description="GET /status and /health answer from a snapshot at most this old "
+        "(0 = rebuild on every request); any mutating request refreshes it",
+    )
 
 
 def _reject_null(value: Any) -> Any:

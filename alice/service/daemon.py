@@ -31,6 +31,8 @@ from collections.abc import Callable
 from dataclasses import asdict
 from typing import TextIO
 
+import cv2
+
 from alice.clock import MonotonicClock
 from alice.devices import Devices, open_devices
 from alice.errors import AliceError, DeviceError
@@ -475,6 +477,7 @@ async def run_daemon(
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop, sig.name)
     pool = ProcessCoveragePool(settings.coverage.start_method)
+    cv2.setNumThreads(settings.vision.opencv_threads)
     try:
         await pool.start()  # before Zenoh and OpenCV start threads: the fork server forks clean
         async with (

@@ -163,6 +163,7 @@ def served() -> Iterator[Served]:
         max_template_bytes=64 * 1024,
         stream_fps=30.0,
         max_stream_clients=2,
+        snapshot_max_age_s=0.0,  # tests change the fake robot directly and read at once
     )
     robot = FakeRobot()
     server, thread = serve_in_thread(robot, api_settings)
@@ -560,7 +561,7 @@ def test_mjpeg_stream_yields_decodable_jpeg_parts(api: httpx.Client) -> None:
 
 
 def test_viewers_beyond_the_limit_get_503_until_one_leaves(served: Served) -> None:
-    gate = served.server.config.app.state.stream_gate  # type: ignore[union-attr]
+    gate = served.server.app.state.stream_gate
 
     def client() -> httpx.Client:
         return httpx.Client(base_url=served.url, timeout=10.0)

@@ -1,0 +1,152 @@
+"""Hot reads (GET /status, /health) answered from snapshots, against the real server."""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Iterator
+
+import httpx
+import pytest
+from pydantic import SecretStr
+
+from alice.service.api_hot import Snapshot
+from alice.service.api_models import ApiSettings
+from alice.service.control import Health, Status
+from tests.service.test_api import AUTH, TOKEN, FakeRobot, serve_in_thread
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now_s = 100.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+def test_a_snapshot_is_rebuilt_only_when_older_than_its_age_or_invalidated() -> None:
+    builds: list[int] = []
+
+    def build() -> tuple[Status, int]:
+        builds.append(1)
+        return Status(controller="sarsa", episode=len(builds), episode_steps=0, steps_total=0), 200
+
+    clock = Clock()
+    snapshot = Snapshot(build, max_age_s=0.02, clock=clock)
+    first = snapshot.answer()
+    clock.now_s += 0.019
+    assert snapshot.answer() is first and len(builds) == 1
+    clock.now_s += 0.001
+    second = snapshot.answer()
+    assert len(builds) == 2 and Status.model_validate_json(second.body).episode == 2
+    snapshot.invalidate()
+    assert Status.model_validate_json(snapshot.answer().body).episode == 3
+    assert second.status == 200
+
+
+def test_a_snapshot_of_age_zero_is_rebuilt_every_time() -> None:
+    count = iter(range(1, 100))
+    snapshot = Snapshot(
+        lambda: (Health(ok=False, components={}), 500 + next(count)), 0.0, clock=Clock()
+    )
+    assert [snapshot.answer().status for _ in range(3)] == [501, 502, 503]
+
+
+@pytest.fixture(scope="module")
+def cached() -> Iterator[tuple[str, FakeRobot]]:
+    settings = ApiSettings(port=0, token=SecretStr(TOKEN), snapshot_max_age_s=10.0)
+    robot = FakeRobot()
+    server, thread = serve_in_thread(robot, settings)
+    yield f"http://127.0.0.1:{server.bound_port}", robot
+    server.should_exit = True
+    thread.join(timeout=30)
+    assert not thread.is_alive()
+
+
+def test_status_is_served_from_the_snapshot_until_a_mutating_request(
+    cached: tuple[str, FakeRobot],
+) -> None:
+    url, robot = cached
+    with httpx.Client(base_url=url, timeout=10) as api:
+        api.post("/servos/centre", headers=AUTH)  # start from a fresh snapshot
+        before = api.get("/status")
+        assert before.status_code == 200
+        assert before.headers["content-type"] == "application/json"
+        assert Status.model_validate_json(before.content).controller == robot.active
+        robot.active = "q_learning"  # behind the API's back: the snapshot does not see it
+        assert api.get("/status").json()["controller"] == before.json()["controller"]
+        # a refused mutation (401) changes nothing, yet it may not leave a stale read either
+        assert api.put("/controller", json={"name": "sarsa"}).status_code == 401
+        assert api.get("/status").json()["controller"] == "q_learning"
+        assert api.put("/controller", json={"name": "actor_critic"}, headers=AUTH).is_success
+        assert api.get("/status").json()["controller"] == "actor_critic"  # reads its write
+
+
+def test_health_keeps_its_503_through_the_snapshot(cached: tuple[str, FakeRobot]) -> None:
+    url, robot = cached
+    with httpx.Client(base_url=url, timeout=10) as api:
+        robot.healthy = False
+        api.post("/episode/end", headers=AUTH)
+        response = api.get("/health")
+        assert response.status_code == 503
+        assert Health.model_validate_json(response.content).ok is False
+        robot.healthy = True
+        api.post("/episode/end", headers=AUTH)
+        assert api.get("/health").status_code == 200
+
+
+def _count(metrics: str, route: str, code: int) -> float:
+    wanted = {"method": "GET", "route": route, "code": str(code)}
+    for line in metrics.splitlines():
+        match = re.fullmatch(r"alice_api_requests_total\{(.*)\} (\S+)", line)
+        if match and dict(re.findall(r'(\w+)="([^"]*)"', match[1])) == wanted:
+            return float(match[2])
+    return 0.0
+
+
+def test_hot_reads_are_counted_in_metrics(cached: tuple[str, FakeRobot]) -> None:
+    url, _ = cached
+    with httpx.Client(base_url=url, timeout=10) as api:
+        start = _count(api.get("/metrics").text, "/status", 200)
+        for _ in range(7):
+            assert api.get("/status").status_code == 200
+        assert _count(api.get("/metrics").text, "/status", 200) == start + 7
+
+
+@pytest.mark.parametrize(
+    "host", ["evil.example", "evil.example:8080", "localhost:abc", "localhost:8080:1", ""]
+)
+def test_hot_reads_refuse_what_the_host_policy_refuses(
+    cached: tuple[str, FakeRobot], host: str
+) -> None:
+    url, _ = cached
+    with httpx.Client(base_url=url, timeout=10) as api:
+        assert api.get("/status", headers={"Host": host}).status_code == 400
+        assert api.get("/health", headers={"Host": host}).status_code == 400
+
+
+@pytest.mark.parametrize("host", ["localhost", "127.0.0.1:9", "[::1]:8080", "LOCALHOST"])
+def test_hot_reads_answer_loopback_names(cached: tuple[str, FakeRobot], host: str) -> None:
+    url, _ = cached
+    with httpx.Client(base_url=url, timeout=10) as api:
+        assert api.get("/status", headers={"Host": host}).status_code == 200
+
+
+def test_a_slow_build_is_not_repeated_for_every_request(cached: tuple[str, FakeRobot]) -> None:
+    url, robot = cached
+    calls: list[float] = []
+    original = robot.status
+
+    def counted() -> Status:
+        calls.append(time.monotonic())
+        return original()
+
+    robot.status = counted  # type: ignore[method-assign]
+    try:
+        with httpx.Client(base_url=url, timeout=10) as api:
+            api.post("/servos/centre", headers=AUTH)
+            for _ in range(20):
+                assert api.get("/status").status_code == 200
+        assert len(calls) == 1  # 10 s snapshot: one build for twenty reads
+    finally:
+        del robot.status
