@@ -56,6 +56,23 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
+SIMULATED_DEVICES = ("virtual-pic", "sim-camera")  # kernel thread names (alice/threads.py)
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds of ``pid``'s threads, summed by kernel thread name."""
+    out: dict[str, float] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:  # the thread ended meanwhile
+            continue
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        fields = stat.rsplit(")", 1)[1].split()
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / CLK_TCK
+    return out
+
+
 def rss_mib(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -186,6 +203,7 @@ async def main(seconds: float, status_hz: float) -> None:
         records.items.clear()
     pids = [proc.pid, *children(proc.pid)]
     cpu0 = {p: cpu_s(p) for p in pids}
+    threads0 = thread_cpu_s(proc.pid)
     rss_start = rss_mib(proc.pid)
     stop, counts = asyncio.Event(), {}
     client = asyncio.create_task(
@@ -198,6 +216,7 @@ async def main(seconds: float, status_hz: float) -> None:
         rss_samples.append(rss_mib(proc.pid))
     wall_s = time.monotonic() - t0
     cpu1 = {p: cpu_s(p) for p in pids}
+    threads1 = thread_cpu_s(proc.pid)
     rss_end = rss_mib(proc.pid)
     stop.set()
     await client
@@ -214,6 +233,11 @@ async def main(seconds: float, status_hz: float) -> None:
     during, other, n_updates = frame_gaps(states, episodes)
     daemon_pct = 100 * (cpu1[proc.pid] - cpu0[proc.pid]) / wall_s
     all_pct = 100 * sum(cpu1[p] - cpu0[p] for p in pids) / wall_s
+    per_thread = {
+        name: 100 * (t - threads0.get(name, 0.0)) / wall_s for name, t in threads1.items()
+    }
+    sim_pct = sum(per_thread.get(name, 0.0) for name in SIMULATED_DEVICES)
+    runtime = health["components"].get("runtime", {}).get("counters", {})
     print(
         f"machine: {platform.machine()}, {os.cpu_count()} cpu, Python {platform.python_version()}"
     )
@@ -237,13 +261,27 @@ async def main(seconds: float, status_hz: float) -> None:
         f"no more than otherwise |"
     )
     print(f"| largest frame gap otherwise | {other:.1f} ms | |")
-    print(f"| CPU, daemon (incl. sim camera + PIC) | {daemon_pct:.1f} % of a core | ≤ 15 % |")
+    print(f"| CPU, daemon process (incl. simulated devices) | {daemon_pct:.1f} % of a core | |")
+    print(
+        f"| CPU, daemon without the simulated devices | {daemon_pct - sim_pct:.1f} % of a core "
+        "| ≤ 15 % |"
+    )
     print(f"| CPU, daemon + fork server + worker | {all_pct:.1f} % of a core | |")
+    if runtime:
+        pauses = [
+            f"{runtime.get(f'gc{g}_max_ms', 0):.2f} ms ({runtime.get(f'gc{g}_collections', 0):.0f})"
+            for g in (0, 1, 2)
+        ]
+        print(f"| GC pause max, gen 0 / 1 / 2 (collections) | {' / '.join(pauses)} | |")
     print(
         f"| RSS at start / after {wall_s:.0f} s | {rss_start:.0f} / {rss_end:.0f} MiB | no growth |"
     )
     samples = " ".join(f"{r:.0f}" for r in rss_samples)
     print(f"| RSS every {wall_s / 10:.0f} s | {samples} MiB | |")
+    print("\nCPU by thread (% of a core; simulated devices: " + ", ".join(SIMULATED_DEVICES) + ")")
+    for name, pct in sorted(per_thread.items(), key=lambda kv: -kv[1]):
+        if pct >= 0.05:
+            print(f"  {name:16s} {pct:5.1f}")
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import os
 import signal
@@ -42,6 +43,7 @@ from alice.service.api import UvicornApiServer, build_server, create_app
 from alice.service.api_access import resolve_token
 from alice.service.controller_bank import ControllerBank, FinishedEpisode
 from alice.service.coverage import CoverageOutcome, CoverageUpdater, ProcessCoveragePool
+from alice.service.gc_pauses import GcPauses, freeze_start_up_objects
 from alice.service.notify import SystemdNotifier, WatchdogPinger, watchdog_interval_s
 from alice.service.pose_history import PoseHistory
 from alice.service.records import StepTiming, episode_record, health_record, state_record
@@ -55,6 +57,7 @@ from alice.service.telemetry_schema import ComponentStatus, HealthRecord
 from alice.servo.limits import ServoLimits, us_to_steps
 from alice.servo.protocol import Channel, ParkMode
 from alice.servo.scheduler import CycleReport, ServoScheduler
+from alice.threads import named_executor
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +110,7 @@ class TaskGraph:
             stale_after_s=settings.servo.stale_after_ms / 1e3,
             on_cycle=self._on_cycle,
         )
+        self.gc = GcPauses()
         self.pinger = WatchdogPinger(notifier, watchdog_interval_s(os.environ))
         self.updater = CoverageUpdater(pool, self._on_coverage, settings.coverage, self.clock)
         self.robot = Robot(
@@ -123,6 +127,7 @@ class TaskGraph:
                 self.loop_state,
                 self.clock,
                 self.clock.now_s(),
+                self.gc,
             )
         )
         self._waiting: dict[tuple[str, int], FinishedEpisode] = {}
@@ -134,6 +139,7 @@ class TaskGraph:
         # arrives at the same moment, and the loop would then run on for ever.
         self._running = True
         self._warned: dict[str, tuple[str, float]] = {}
+        self._locate_pool = named_executor("locate")  # its own thread: CPU shows per stage
         self._pan_range = _step_range(settings.servo.limits.pan)
         self._tilt_range = _step_range(settings.servo.limits.tilt)
         self.server: UvicornApiServer | None = None
@@ -227,6 +233,7 @@ class TaskGraph:
         log.info("shutdown: saving %s", ", ".join(self.bank.known()))
         for name in self.bank.known():
             await self._save(name)
+        self._locate_pool.shutdown(wait=False)
         log.info("shutdown: closing telemetry and devices")
 
     def _warn(self, stage: str, message: str) -> None:
@@ -252,6 +259,7 @@ class TaskGraph:
             self.frames.put(frame, frame.t_s)
 
     async def _locate(self) -> None:
+        loop = asyncio.get_running_loop()
         seq = 0
         while self._running:
             item = await self.frames.wait_newer(seq, timeout_s=_WAIT_S)
@@ -260,7 +268,7 @@ class TaskGraph:
             seq, frame = item.seq, item.value
             t0 = time.perf_counter()
             try:
-                target = await asyncio.to_thread(self.target.locate, frame)
+                target = await loop.run_in_executor(self._locate_pool, self.target.locate, frame)
             except Exception as exc:  # a locator fault skips this frame, never the stage
                 self._warn("locator", f"{type(exc).__name__}: {exc}")
                 continue
@@ -429,10 +437,14 @@ class TaskGraph:
             "link": {k: float(v) for k, v in asdict(link).items() if isinstance(v, int | float)},
             "coverage": {s.name.lower(): float(n) for s, n in self.updater.counts.items()},
         }
-        uptime_s = self.robot.status().uptime_s
-        return health_record(
-            self.clock.now_s(), self.robot.health(), uptime_s, counters, {"control": control}
+        runtime = ComponentStatus(
+            ok=True,
+            detail=f"{gc.get_freeze_count()} objects frozen after start-up",
+            counters=self.gc.counters(),
         )
+        uptime_s = self.robot.status().uptime_s
+        extra = {"control": control, "runtime": runtime}
+        return health_record(self.clock.now_s(), self.robot.health(), uptime_s, counters, extra)
 
 
 def _say(text: str, out: TextIO) -> None:
@@ -477,6 +489,7 @@ async def run_daemon(
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop, sig.name)
     pool = ProcessCoveragePool(settings.coverage.start_method)
+    graph: TaskGraph | None = None
     cv2.setNumThreads(settings.vision.opencv_threads)
     try:
         await pool.start()  # before Zenoh and OpenCV start threads: the fork server forks clean
@@ -486,6 +499,10 @@ async def run_daemon(
         ):
             graph = TaskGraph(settings, devices, telemetry, pool, notifier, stop=stop_requested)
             await graph.prepare()
+            if settings.loop.gc_freeze:
+                took_ms, frozen = freeze_start_up_objects()
+                log.info("GC: %d start-up objects frozen (%.1f ms)", frozen, took_ms)
+            graph.gc.install()  # after the freeze: it counts the pauses of tracking only
             run = asyncio.create_task(graph.run(), name="task-graph")
             await asyncio.sleep(0)
             notifier.ready(f"tracking with {graph.bank.active}")
@@ -496,6 +513,8 @@ async def run_daemon(
     finally:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.remove_signal_handler(sig)
+        if graph is not None:
+            graph.gc.uninstall()
         log.info("shutdown: stopping the coverage worker")
         await pool.aclose()
         notifier.close()

@@ -34,6 +34,7 @@ from alice.service.control import (
 )
 from alice.service.controller_bank import ControllerBank
 from alice.service.coverage import CoverageUpdater, ProcessCoveragePool
+from alice.service.gc_pauses import GcPauses
 from alice.service.target_stage import TargetStage
 from alice.service.telemetry import TelemetrySink
 from alice.servo.limits import us_to_steps
@@ -90,6 +91,7 @@ class RobotParts:
     loop: LoopState
     clock: Clock
     started_s: float
+    gc: GcPauses = field(default_factory=GcPauses)
 
 
 class Robot:
@@ -240,6 +242,18 @@ class Robot:
                     counter,
                     n,
                     {"outcome": status.name.lower()},
+                )
+            )
+        for generation, n in p.gc.collections.items():
+            labels = {"generation": str(generation)}
+            out.append(Metric("alice_gc_collections_total", "GC collections", counter, n, labels))
+            out.append(
+                Metric(
+                    "alice_gc_pause_max_ms",
+                    "longest GC pause (stops the event loop)",
+                    gauge,
+                    p.gc.max_ms[generation],
+                    labels,
                 )
             )
         latency = percentile(p.loop.frame_to_command_ms, 99)

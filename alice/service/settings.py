@@ -112,6 +112,11 @@ class LoopSettings(BaseModel):
     health_period_s: float = Field(default=1.0, gt=0.0, le=60.0)
     park_timeout_s: float = Field(default=1.0, ge=0.0, le=10.0, description="at shutdown")
     uvloop: bool = Field(default=True, description="run on uvloop (lower timer jitter)")
+    gc_freeze: bool = Field(
+        default=True,
+        description="freeze start-up objects out of the GC's reach (a full collection of them "
+        "stops the loop ~24 ms, longer than a servo window)",
+    )
 
 
 def _default_state_dir() -> Path:

@@ -243,7 +243,7 @@ class ZenohTelemetry:
         exposed = self._settings.zenoh.exposed_endpoints()
         if exposed and self._settings.zenoh.username is None:
             log.warning("telemetry listens on %s without authentication", ", ".join(exposed))
-        self._worker = LatestOnlyWorker(self._encode_and_send, "alice-telemetry-frame")
+        self._worker = LatestOnlyWorker(self._encode_and_send, "jpeg-frames")
         if not await self._try_open():
             self._reconnect_task = asyncio.create_task(self._reconnect(), name="telemetry-open")
         return self

@@ -26,6 +26,7 @@ import numpy.typing as npt
 from alice.clock import Clock
 from alice.messages import Target
 from alice.service.telemetry_schema import TargetBox
+from alice.threads import named_executor
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -171,7 +172,7 @@ class LatestOnlyWorker(Generic[T]):
         self._name = name
         self._idle = threading.Event()
         self._idle.set()
-        self._executor: ThreadPoolExecutor | None = ThreadPoolExecutor(1, thread_name_prefix=name)
+        self._executor: ThreadPoolExecutor | None = named_executor(name)
 
     @property
     def busy(self) -> bool:

@@ -8,6 +8,7 @@ naming the NACK code the receiver should answer with.
 
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import dataclass
 
@@ -20,24 +21,14 @@ MAX_FRAME = OVERHEAD + MAX_PAYLOAD
 _COUNTER_MOD = 1 << 16
 
 
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
-
-
 def crc16(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final XOR)."""
-    for byte in data:
-        crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ byte) & 0xFF]
-    return crc
+    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final XOR).
+
+    ``binascii.crc_hqx`` is exactly this CRC, in C: a Python byte loop cost the daemon and
+    the virtual PIC ~2 % of their interpreter time (tests/servo/test_crc.py checks it
+    against a bit-wise implementation of the SPEC's definition).
+    """
+    return binascii.crc_hqx(data, crc)
 
 
 def encode_raw(seq: int, type_code: int, payload: bytes) -> bytes:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import math
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import cast
 
 import cv2
@@ -27,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from alice.clock import Clock, MonotonicClock
 from alice.messages import Frame
 from alice.sim.scene import BgrImage, Sprite, background, insulator
+from alice.threads import named_executor
 from alice.vision.camera import CameraHealth, CameraState
 
 PoseFn = Callable[[], tuple[float, float]]
@@ -74,6 +76,7 @@ class SimCamera:
         self._seq = 0
         self._last: Frame | None = None
         self._closed = False
+        self._executor: ThreadPoolExecutor | None = None  # made by the first wait_frame
 
     # -- the Camera protocol ------------------------------------------------------------
     def read(self) -> Frame:
@@ -95,7 +98,9 @@ class SimCamera:
                 return last
         if last is not None:
             await self._clock.sleep_until(last.t_s + 1.0 / self.settings.fps)
-        return await asyncio.to_thread(self.read)
+        if self._executor is None:
+            self._executor = named_executor("sim-camera")
+        return await asyncio.get_running_loop().run_in_executor(self._executor, self.read)
 
     def health(self) -> CameraHealth:
         last = self._last
@@ -105,6 +110,9 @@ class SimCamera:
 
     async def aclose(self) -> None:
         self._closed = True
+        if self._executor is not None:
+            self._executor.shutdown(wait=False)
+            self._executor = None
 
     async def __aenter__(self) -> SimCamera:
         return self

@@ -27,6 +27,7 @@ from pathlib import Path
 from alice.errors import DeviceError
 from alice.servo.protocol import Pulses
 from alice.sim.virtual_pic_model import PicModel, PicSnapshot
+from alice.threads import name_os_thread
 
 MAX_SLEEP_S = 0.050
 
@@ -242,6 +243,7 @@ class VirtualPic:
         return min(max(due_s - time.monotonic(), 0.0), MAX_SLEEP_S)
 
     def _loop(self) -> None:
+        name_os_thread("virtual-pic")
         while not self._stop.is_set():
             current = self._pty
             fds = [self._wake_r] if current is None else [self._wake_r, current.master]

@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from alice.errors import DeviceError
 from alice.messages import Frame
+from alice.threads import name_os_thread
 from alice.vision.camera import CameraHealth, CameraState
 from alice.vision.sources import Source, SourceKind, parse_source
 
@@ -225,6 +226,7 @@ class OpenCvCamera:
 
     # -- threads --------------------------------------------------------------------------
     def _supervise(self) -> None:
+        name_os_thread("camera-watch")
         backoff_s = self.settings.backoff_initial_s
         first = True
         stuck: list[threading.Thread] = []  # abandoned readers still inside read()
@@ -283,6 +285,7 @@ class OpenCvCamera:
                 return
 
     def _read_session(self, session: _Session) -> None:
+        name_os_thread("camera-read")
         try:
             cap = self._opener()
         except DeviceError as exc:
