@@ -15,6 +15,7 @@ At the end it stops the daemon with SIGTERM and reports:
 * frame gaps: the largest gap between consecutive control steps and how many exceed 200 ms;
 * RSS over time (daemon alone, and with its worker processes), with a least-squares growth
   slope after the warm-up;
+* GC pauses per generation (count and longest, from the health record's ``runtime``);
 * errors: HTTP answers other than 200, ERROR lines / tracebacks in the daemon's log, invalid
   telemetry, updates that failed, a non-zero exit.
 
@@ -234,6 +235,7 @@ class Report:
     errors: list[str]
     exit_code: int | None
     failures: list[str]
+    gc: dict[str, float]
 
 
 def measure(args: argparse.Namespace, tmp: Path) -> Report:
@@ -380,6 +382,7 @@ def summarise(
         errors=problems[:50],
         exit_code=exit_code,
         failures=failures,
+        gc=dict(components.get("runtime", {}).get("counters", {})),
     )
 
 
@@ -410,6 +413,14 @@ def print_report(r: Report) -> None:
         f" with workers {rss['with_workers_end']:.1f} MiB "
         f"({rss['with_workers_slope_mib_per_h']:+.1f} MiB/h)"
     )
+    if r.gc:
+        gc = r.gc
+        pauses = ", ".join(
+            f"gen {g} {gc.get(f'gc{g}_collections', 0):.0f}x"
+            f" max {gc.get(f'gc{g}_max_ms', 0):.2f} ms"
+            for g in (0, 1, 2)
+        )
+        print(f"  GC pauses (event loop stopped): {pauses}")
     print(f"  /status answers {r.http}; errors {len(r.errors)}; exit code {r.exit_code}")
     for line in r.errors[:10]:
         print(f"    {line}")
