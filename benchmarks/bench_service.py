@@ -250,7 +250,8 @@ async def main(seconds: float, status_hz: float) -> None:
     print(f"| frame → servo command, p99 | {q(f2c, 99):.1f} ms | ≤ 53 ms (window + frame) |")
     print(
         f"| servo lateness p50 / p99 / max | {servo['lateness_p50_ms']:.2f} / "
-        f"{servo['lateness_p99_ms']:.2f} / {servo['lateness_max_ms']:.2f} ms | p99 ≤ 3 ms |"
+        f"{servo['lateness_p99_ms']:.2f} / {servo['lateness_max_ms']:.2f} ms "
+        f"(max at cycle {servo.get('lateness_max_cycle', 0):.0f}) | p99 ≤ 3 ms |"
     )
     print(
         f"| missed servo windows (whole run) | {servo['missed_windows']:.0f} of "

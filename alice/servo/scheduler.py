@@ -55,6 +55,7 @@ class SchedulerStats:
     cycles_unsent: int = 0
     holds: int = 0
     max_lateness_s: float = 0.0
+    max_lateness_cycle: int = 0  # which cycle (1 = the first) was the latest
     recent_lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=3000))
 
     def record(self, report: CycleReport) -> None:
@@ -63,7 +64,9 @@ class SchedulerStats:
         self.frames_sent += report.sent
         self.cycles_unsent += not report.sent
         self.holds += sum(report.held)
-        self.max_lateness_s = max(self.max_lateness_s, report.lateness_s)
+        if report.lateness_s > self.max_lateness_s:
+            self.max_lateness_s = report.lateness_s
+            self.max_lateness_cycle = self.cycles
         self.recent_lateness_s.append(report.lateness_s)
 
     def lateness_percentile_s(self, q: float) -> float:
@@ -84,6 +87,7 @@ class SchedulerStats:
             "lateness_p50_ms": self.lateness_percentile_s(50) * 1e3,
             "lateness_p99_ms": self.lateness_percentile_s(99) * 1e3,
             "lateness_max_ms": self.max_lateness_s * 1e3,
+            "lateness_max_cycle": self.max_lateness_cycle,
         }
 
 

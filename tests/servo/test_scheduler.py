@@ -193,3 +193,13 @@ def test_stats_percentiles_nearest_rank() -> None:
     assert stats.lateness_percentile_s(50) == pytest.approx(0.050)
     assert stats.lateness_percentile_s(99) == pytest.approx(0.099)
     assert stats.snapshot()["lateness_max_ms"] == pytest.approx(100.0)
+
+
+def test_stats_remember_which_cycle_was_the_latest() -> None:
+    from alice.servo.scheduler import SchedulerStats
+
+    stats = SchedulerStats()
+    for i, late_ms in enumerate([1.0, 9.0, 2.0, 9.0, 3.0], start=1):
+        stats.record(CycleReport(i, 0.0, late_ms / 1000.0, 0, True, (False,) * 5, None))
+    assert stats.snapshot()["lateness_max_cycle"] == 2  # the first of two equal maxima
+    assert stats.snapshot()["lateness_max_ms"] == pytest.approx(9.0)
