@@ -51,6 +51,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_coverage.py
 	$(PY) benchmarks/bench_telemetry.py
 	$(PY) benchmarks/bench_api.py --seconds 5
+	$(PY) benchmarks/bench_status.py
 	$(PY) benchmarks/bench_servo.py --duration-s 60
 	$(PY) benchmarks/bench_service.py --seconds 60
 
