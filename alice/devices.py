@@ -150,8 +150,10 @@ async def open_devices(
         if settings.devices.camera == "sim":
             positions = pic.positions_us if pic is not None else _reported_positions(link, settings)
             target = SimTarget(settings.sim, settings.loop.full_px_per_servo_step, clock)
-            sim_camera = SimCamera(
-                servo_pose(positions, settings), target, settings.sim.camera, clock
+            # Built on a worker thread: the first SimCamera renders its scene (~0.2 s), and the
+            # link is already up — a loop blocked that long trips the PIC's 250 ms watchdog.
+            sim_camera = await asyncio.to_thread(
+                SimCamera, servo_pose(positions, settings), target, settings.sim.camera, clock
             )
             camera = sim_camera
             stack.push_async_callback(sim_camera.aclose)

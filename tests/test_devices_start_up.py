@@ -1,0 +1,34 @@
+"""Start-up work that would block the event loop once the PIC link is up runs off it."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import pytest
+
+import alice.devices
+from alice.devices import open_devices
+from alice.service.settings import load_settings
+from alice.sim.sim_camera import SimCamera
+
+
+async def test_the_sim_camera_is_built_off_the_event_loop_after_the_link_is_up(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The first SimCamera renders its scene (~0.2 s on this machine). With the link already
+    # heartbeating, a loop blocked that long trips the PIC's 250 ms watchdog.
+    built_on: list[int] = []
+
+    class Recording(SimCamera):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            built_on.append(threading.get_ident())
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(alice.devices, "SimCamera", Recording)
+    settings = load_settings(environ={}, sim=True)
+    async with open_devices(settings) as devices:
+        frame = await devices.camera.wait_frame(timeout_ms=5000)
+        assert frame.image.shape == (480, 640, 3)
+    assert len(built_on) == 1
+    assert built_on[0] != threading.get_ident()  # built on a worker thread, not the loop's
