@@ -5,7 +5,8 @@ source delivers them (files are paced at their own frame rate), keeping only the
 A *supervisor* thread watches it and ends the session when
 
 * opening or reading fails (device unplugged, end of file) → ``VANISHED``;
-* ``frozen_after_frames`` consecutive frames are identical → ``FROZEN``;
+* ``frozen_after_frames`` consecutive frames are identical → ``FROZEN`` (a frame identical
+  to the one before is never published: it would be acted on as news);
 * no new frame arrives for ``stale_after_ms`` → ``STALE`` (the reader may be stuck inside
   ``read()``; it is abandoned, not joined, and drops its capture when ``read`` returns),
 
@@ -119,6 +120,8 @@ class _Session:
         self.stop = threading.Event()
         self.ended = threading.Event()
         self.frames = 0
+        self.repeats_dropped = 0  # reads identical to the previous one, not published
+        self.last_read_s: float | None = None  # newest successful read, repeat or not
         self.end_state = CameraState.VANISHED
         self.error = ""
 
@@ -278,6 +281,8 @@ class OpenCvCamera:
                 newest = self._newest
             delivered = newest is not None and session.frames > 0
             last_s = max(newest.t_s, started_s) if newest is not None and delivered else started_s
+            if session.last_read_s is not None:  # repeats: the reader is alive (FROZEN's job)
+                last_s = max(last_s, session.last_read_s)
             silent_ms = (time.monotonic() - last_s) * 1000.0
             if silent_ms > self.settings.stale_after_ms:
                 session.end_state = CameraState.STALE
@@ -321,6 +326,7 @@ class OpenCvCamera:
                 )
                 return
             image = cast(Image, image)
+            session.last_read_s = time.monotonic()
             sample = image[::8, ::8]
             same = previous is not None and np.array_equal(sample, previous)
             repeats = repeats + 1 if same else 0
@@ -335,6 +341,11 @@ class OpenCvCamera:
             if period_s:
                 next_s += period_s
                 session.stop.wait(max(0.0, next_s - time.monotonic()))
+            if same:
+                # A repeat carries no news: published, the controller would act on the same
+                # offset again (and a frozen camera's first repeats went out as new frames).
+                session.repeats_dropped += 1
+                continue
             self._publish(image, session)
 
     def _publish(self, image: Image, session: _Session) -> None:

@@ -101,14 +101,18 @@ async def test_a_frozen_camera_is_detected_and_reopened(
     settings = OpenCvCameraSettings(frozen_after_frames=5, **FAST)
     async with OpenCvCamera("0", settings, opener=opener) as cam:
         seq = 0
+        seen = []
         while True:  # until a frame of the healthy capture (marked ≥ 50) arrives
             frame = await cam.wait_frame(seq, timeout_ms=3000.0)
             seq = frame.seq
+            seen.append(frame)
             if frame.image[0, 0, 0] >= 50:
                 break
-    # 2 distinct frames + 4 repeats are published; the 5th repeat declares the freeze
+    # The 2 distinct frames are published, the repeats are not (they would be acted on as
+    # news); the 5th repeat declares the freeze and the reopened capture comes next.
     assert opener.calls["n"] >= 2
-    assert frame.seq >= 7
+    assert frame.seq == 3
+    assert all(f.image[0, 0, 0] < 2 for f in seen[:-1])  # only the two distinct ones before
 
 
 async def test_frozen_state_is_reported(
