@@ -28,10 +28,13 @@ import anyio
 import uvicorn
 from fastapi import Body, Depends, FastAPI, File, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import ValidationError
 from starlette.middleware.trustedhost import TrustedHostMiddleware
+from starlette.staticfiles import StaticFiles
+from swagger_ui_bundle import swagger_ui_path
 
 from alice import __version__
 from alice.errors import ConfigError
@@ -354,6 +357,25 @@ def _view_routes(
         )
 
 
+DOCS_ASSETS = "/docs-assets"
+
+
+def _docs_routes(app: FastAPI) -> None:
+    """Swagger UI at /docs from the ``swagger-ui-bundle`` package: a robot in the field has
+    no internet, and FastAPI's default page loads its script and style from a CDN."""
+    app.mount(DOCS_ASSETS, StaticFiles(directory=str(swagger_ui_path)), name="docs-assets")
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title=f"{app.title} — docs",
+            swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
+            swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
+            swagger_favicon_url=f"{DOCS_ASSETS}/favicon-32x32.png",
+        )
+
+
 def create_app(
     control: RobotControl, settings: ApiSettings, token: ApiToken | None = None
 ) -> FastAPI:
@@ -365,6 +387,7 @@ def create_app(
         version=__version__,
         description="Steer the ALiCE II tracker: controller, parameters, template, servos.",
         redoc_url=None,
+        docs_url=None,  # served below from the installed Swagger UI, not from a CDN
     )
     counts: Counter[tuple[str, str, int]] = Counter()
     failures: Counter[str] = Counter()
@@ -399,6 +422,7 @@ def create_app(
     _target_routes(app, control, settings, guard)
     _motion_routes(app, control, guard)
     _view_routes(app, control, settings, gate=gate, counts=counts, failures=failures)
+    _docs_routes(app)
     return app
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import signal
 import socket
 import threading
@@ -519,6 +520,21 @@ def test_view_page_and_docs(api: httpx.Client) -> None:
     assert page.headers["content-type"].startswith("text/html")
     assert 'src="stream.mjpg"' in page.text
     assert api.get("/docs").status_code == 200
+
+
+def test_docs_need_no_internet(api: httpx.Client) -> None:
+    # A robot in the field has no internet: /docs and every asset it names come from us.
+    docs = api.get("/docs")
+    assert docs.status_code == 200
+    assert "cdn." not in docs.text and "https://" not in docs.text
+    assets = re.findall(r"""(?:src|href)=["']?(/[^"' >]+)""", docs.text)
+    assert {"/docs-assets/swagger-ui-bundle.js", "/docs-assets/swagger-ui.css"} <= set(assets)
+    for path in assets:
+        answer = api.get(path)
+        assert answer.status_code == 200, path
+        assert len(answer.content) > 500, path
+    assert "javascript" in api.get("/docs-assets/swagger-ui-bundle.js").headers["content-type"]
+    assert api.get(docs.text.split("url: '")[1].split("'")[0]).json()["openapi"].startswith("3.")
 
 
 def read_parts(chunks: Iterator[bytes], count: int) -> list[bytes]:
