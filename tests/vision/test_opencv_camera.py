@@ -111,7 +111,10 @@ async def test_a_frozen_camera_is_detected_and_reopened(
     # The 2 distinct frames are published, the repeats are not (they would be acted on as
     # news); the 5th repeat declares the freeze and the reopened capture comes next.
     assert opener.calls["n"] >= 2
-    assert frame.seq == 3
+    # The healthy frame marked m is its capture's (m - 49)th, so its number tells how many
+    # frames went out before the reopen: exactly the 2 distinct ones, no repeat.
+    published_before_reopen = frame.seq - (int(frame.image[0, 0, 0]) - 49)
+    assert published_before_reopen == 2
     assert all(f.image[0, 0, 0] < 2 for f in seen[:-1])  # only the two distinct ones before
 
 
