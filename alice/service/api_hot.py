@@ -14,8 +14,9 @@ Two pieces make those reads cheap without a second implementation of what they r
 * :class:`HotReads` wraps the whole application (outside FastAPI's middleware): an exact
   ``GET`` of a hot path from an allowed ``Host`` is answered straight from its
   snapshot and counted like any other request; everything else goes to the application. Any
-  request that is not a read invalidates every snapshot when it has been answered, so a
-  client reads its own writes (``PUT /controller`` then ``GET /status`` shows the switch).
+  request that is not a read invalidates every snapshot as its answer starts (and again when
+  it is done), so a client reads its own writes (``PUT /controller`` then ``GET /status``
+  shows the switch).
 """
 
 from __future__ import annotations
@@ -121,9 +122,22 @@ class HotReads:
             await send({"type": "http.response.body", "body": answer.body})
             self.counts[(method, scope["path"], answer.status)] += 1
             return
-        try:
+        if method in _READS:
             await self.app(scope, receive, send)
+            return
+
+        async def send_fresh(message: Message) -> None:
+            # The intent has been posted once the answer starts: from here on a read must
+            # see it, even one the client sends before this request's task has finished.
+            if message["type"] == "http.response.start":
+                self._invalidate()
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_fresh)
         finally:
-            if method not in _READS:
-                for each in self.snapshots.values():
-                    each.invalidate()
+            self._invalidate()
+
+    def _invalidate(self) -> None:
+        for each in self.snapshots.values():
+            each.invalidate()

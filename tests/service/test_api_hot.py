@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import re
 import time
+from collections import Counter
 from collections.abc import Iterator
+from typing import Any
 
 import httpx
 import pytest
 from pydantic import SecretStr
 
-from alice.service.api_hot import Snapshot
+from alice.service.api_hot import HotReads, Snapshot
 from alice.service.api_models import ApiSettings
 from alice.service.control import Health, Status
 from tests.service.test_api import AUTH, TOKEN, FakeRobot, serve_in_thread
@@ -150,3 +152,53 @@ def test_a_slow_build_is_not_repeated_for_every_request(cached: tuple[str, FakeR
         assert len(calls) == 1  # 10 s snapshot: one build for twenty reads
     finally:
         del robot.status
+
+
+async def test_a_mutation_refreshes_the_snapshots_as_its_answer_starts() -> None:
+    # A client may send its next GET as soon as it has the answer, before the mutating
+    # request's task has finished: the snapshot must already be fresh by then.
+    controller = ["classical"]
+    snapshot = Snapshot(
+        lambda: (Status(controller=controller[0], episode=0, episode_steps=0, steps_total=0), 200),
+        max_age_s=60.0,
+    )
+    seen_inside: list[str] = []
+
+    async def app(scope: dict[str, Any], receive: Any, send: Any) -> None:
+        controller[0] = "sarsa"  # the intent, posted by the handler
+        await send({"type": "http.response.start", "status": 200, "headers": []})
+        seen_inside.append(Status.model_validate_json(snapshot.answer().body).controller)
+        await send({"type": "http.response.body", "body": b"{}"})
+
+    async def receive() -> dict[str, Any]:
+        return {"type": "http.request", "body": b"", "more_body": False}
+
+    sent: list[dict[str, Any]] = []
+
+    async def send(message: dict[str, Any]) -> None:
+        sent.append(message)
+
+    hot = HotReads(app, {"/status": snapshot}, Counter())
+    assert Status.model_validate_json(snapshot.answer().body).controller == "classical"
+    scope = {"type": "http", "method": "PUT", "path": "/controller", "headers": []}
+    await hot(scope, receive, send)
+    assert seen_inside == ["sarsa"]
+    assert [m["type"] for m in sent] == ["http.response.start", "http.response.body"]
+
+
+async def test_reads_that_are_not_hot_pass_through_without_touching_snapshots() -> None:
+    builds: list[int] = []
+    snapshot = Snapshot(lambda: (builds.append(1) or Health(ok=True, components={}), 200), 60.0)
+    snapshot.answer()
+    passed: list[str] = []
+
+    async def app(scope: dict[str, Any], receive: Any, send: Any) -> None:
+        passed.append(scope["path"])
+
+    hot = HotReads(app, {"/health": snapshot}, Counter())
+    for path in ("/params", "/health/"):
+        await hot({"type": "http", "method": "GET", "path": path, "headers": []}, None, None)
+    await hot({"type": "http", "method": "HEAD", "path": "/health", "headers": []}, None, None)
+    assert passed == ["/params", "/health/", "/health"]
+    snapshot.answer()
+    assert len(builds) == 1  # reads never invalidate
