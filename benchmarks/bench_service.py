@@ -1,6 +1,7 @@
 """The onboard service under load: issue 5's performance list, measured from outside.
 
     .venv/bin/python benchmarks/bench_service.py [--seconds 60] [--status-hz 100]
+        [--set ALICE_<SECTION>__<KEY>=VALUE ...]
 
 Starts ``alice run --sim`` (640×480 at 30 fps, telemetry on with frames at 10 Hz, episodes
 of 60–120 steps ≈ every 2–4 s, RF Q-learning so every episode end runs a ν̄ update in the
@@ -173,12 +174,15 @@ def frame_gaps(
     return max(during), max(other), len(windows)
 
 
-async def main(seconds: float, status_hz: float) -> None:
+async def main(seconds: float, status_hz: float, overrides: list[str]) -> None:
     tmp = Path(tempfile.mkdtemp(prefix="alice-bench-"))
     api_port, zenoh_port = free_port(), free_port()
     config = write_config(tmp, api_port, zenoh_port)
     env = {k: v for k, v in os.environ.items() if not k.startswith("ALICE_")}
     env["ALICE_API_TOKEN"] = TOKEN
+    for item in overrides:  # e.g. ALICE_LOOP__GC_FREEZE=false, for an A/B in one session
+        key, _, value = item.partition("=")
+        env[key] = value
     proc = await asyncio.create_subprocess_exec(
         sys.executable,
         "-m",
@@ -289,5 +293,15 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--status-hz", type=float, default=100.0)
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="ALICE_SECTION__KEY=VALUE",
+        help="a settings override for the daemon (repeatable)",
+    )
     opts = parser.parse_args()
-    asyncio.run(main(opts.seconds, opts.status_hz))
+    bad = [item for item in opts.set if not item.startswith("ALICE_") or "=" not in item]
+    if bad:
+        parser.error(f"--set takes ALICE_<SECTION>__<KEY>=VALUE, got {bad}")
+    asyncio.run(main(opts.seconds, opts.status_hz, opts.set))
