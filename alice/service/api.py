@@ -437,7 +437,7 @@ class UvicornApiServer(uvicorn.Server):
             host=settings.host,
             port=settings.port,
             lifespan="off",
-            http="httptools",  # C parser: ~0.3 ms less CPU per request than h11
+            http="httptools",  # C parser: 0.29 vs 0.45 ms per /status (bench_status.py)
             log_config=None,
             access_log=False,
             ws="none",

@@ -1,9 +1,10 @@
 """Hot read-only endpoints of the control API, answered from pre-serialised snapshots.
 
 A monitoring client may poll ``GET /status`` or ``GET /health`` many times a second. Through
-FastAPI each such request costs ~0.7 ms of the event loop's CPU (middleware chain, dependency
-solving, model validation and serialisation; ``benchmarks/bench_api.py``) — at 100 req/s
-that alone is 7 % of a core spent on the same thread as the servo cycle.
+FastAPI each such request costs 0.29–0.45 ms of the event loop's CPU for the framework alone
+(middleware chain, routing, dependency solving; httptools / h11 parser), before the model
+is built and serialised; answered here it costs 0.16 ms (``benchmarks/bench_status.py``).
+That CPU is spent on the same thread as the servo cycle.
 
 Two pieces make those reads cheap without a second implementation of what they return:
 

@@ -89,8 +89,8 @@ class VisionSettings(BaseModel):
     # 0.5 / 0.6 separate the tower lattice from a target at its worst sampling phase).
     lose_below: float = Field(default=0.25, ge=0.0, le=1.0)
     regain_above: float = Field(default=0.4, ge=0.0, le=1.0)
-    # OpenCV's own thread pool buys nothing on a 160×120 search and its workers spin-wait
-    # after every call: 3.6 % of a core in the daemon at 30 fps (docs/BENCHMARKS.md).
+    # OpenCV's own thread pool buys nothing on a 160×120 search, and its workers can
+    # spin-wait after a call (seen once at 3.6 % of a core; docs/BENCHMARKS.md).
     opencv_threads: int = Field(
         default=1, ge=0, le=64, description="cv2.setNumThreads for the process (0 = OpenCV's)"
     )

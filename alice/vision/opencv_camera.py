@@ -120,7 +120,6 @@ class _Session:
         self.stop = threading.Event()
         self.ended = threading.Event()
         self.frames = 0
-        self.repeats_dropped = 0  # reads identical to the previous one, not published
         self.last_read_s: float | None = None  # newest successful read, repeat or not
         self.end_state = CameraState.VANISHED
         self.error = ""
@@ -344,7 +343,6 @@ class OpenCvCamera:
             if same:
                 # A repeat carries no news: published, the controller would act on the same
                 # offset again (and a frozen camera's first repeats went out as new frames).
-                session.repeats_dropped += 1
                 continue
             self._publish(image, session)
 
