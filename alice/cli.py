@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("alice.experiments.cli", "reproduce the paper's experiments (Table I, sweeps)"),
     "track": ("alice.vision.cli", "locate a template in footage or a camera, a CSV row per frame"),
     "virtual-pic": ("alice.sim.virtual_pic_cli", "simulated PIC behind a pty (prints its path)"),
-    "monitor": ("alice.service.monitor_cli", "live dashboard of a robot's Zenoh telemetry"),
+    "monitor": ("alice.monitor.cli", "live dashboard of a robot's Zenoh telemetry"),
     "run": ("alice.service.cli", "the onboard service (simulation unless hardware is configured)"),
 }
 

@@ -34,9 +34,9 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import SecretStr
 
-from alice.service.api import UvicornApiServer, build_server, create_app
-from alice.service.api_models import ApiSettings
-from alice.service.control import (
+from alice.api.app import UvicornApiServer, build_server, create_app
+from alice.api.models import ApiSettings
+from alice.control import (
     ComponentHealth,
     ControllerName,
     Health,

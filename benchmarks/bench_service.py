@@ -38,7 +38,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-from alice.service.zenoh_config import ZenohSettings, open_session
+from alice.telemetry.zenoh_config import ZenohSettings, open_session
 
 ROBOT = "bench"
 TOKEN = "bench-token-0123456789abcdef"

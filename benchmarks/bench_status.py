@@ -33,8 +33,8 @@ import time
 import uvloop
 from bench_api import CLIENT, TOKEN, BenchRobot
 
-from alice.service.api import build_server, create_app
-from alice.service.api_models import ApiSettings
+from alice.api.app import build_server, create_app
+from alice.api.models import ApiSettings
 
 VARIANTS = ("fastapi + h11", "fastapi + httptools", "hot read + httptools")
 

@@ -36,12 +36,12 @@ import numpy as np
 import numpy.typing as npt
 
 from alice.clock import ManualClock
-from alice.service.telemetry import NullTelemetry, TelemetrySink, ZenohTelemetry
-from alice.service.telemetry_frames import FrameAnnotations, JpegFrameEncoder
-from alice.service.telemetry_schema import LoopTiming, RecordKind, StateRecord, TargetBox
-from alice.service.telemetry_settings import TelemetrySettings
-from alice.service.zenoh_config import ZenohSettings
 from alice.sim.scene import background
+from alice.telemetry.frames import FrameAnnotations, JpegFrameEncoder
+from alice.telemetry.publisher import NullTelemetry, TelemetrySink, ZenohTelemetry
+from alice.telemetry.schema import LoopTiming, RecordKind, StateRecord, TargetBox
+from alice.telemetry.settings import TelemetrySettings
+from alice.telemetry.zenoh_config import ZenohSettings
 
 SUBSCRIBER = """
 import json, os, sys, zenoh

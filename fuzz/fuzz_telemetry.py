@@ -13,9 +13,9 @@ import sys
 import atheris
 
 with atheris.instrument_imports():
-    from alice.service.monitor import MonitorView, decode_sample
-    from alice.service.monitor_record import message_from_line, record_line
-    from alice.service.telemetry_schema import RecordKind
+    from alice.monitor.dashboard import MonitorView, decode_sample
+    from alice.monitor.record import message_from_line, record_line
+    from alice.telemetry.schema import RecordKind
 
 KINDS = ("state", "episode", "health", "frame", "alive")
 

@@ -12,7 +12,7 @@ import sys
 import atheris
 
 with atheris.instrument_imports():
-    from alice.service.template_upload import TemplateRejectedError, decode_template
+    from alice.api.template_upload import TemplateRejectedError, decode_template
 
 MIN_PX, MAX_W_PX, MAX_H_PX = 8, 640, 480
 

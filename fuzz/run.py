@@ -50,7 +50,7 @@ def write_seeds(corpus: Path) -> None:
     import numpy as np
 
     from alice.service.store import LearnedTables, NpzTableStore
-    from alice.service.telemetry_schema import StateRecord
+    from alice.telemetry.schema import StateRecord
 
     for name in ("decoder", "wire", "c_decoder", "config", "store", "telemetry", "template"):
         (corpus / name).mkdir(parents=True, exist_ok=True)

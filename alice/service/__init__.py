@@ -1,1 +1,1 @@
-"""The onboard service: daemon wiring, coverage worker, telemetry, control API, persistence."""
+"""The onboard daemon: task graph, stages, worker-process coverage, persistence, systemd."""

@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from alice.control import ControllerName
 from alice.learning.online import Decision, OnlineLearner
 from alice.learning.params import ALGORITHM_NAMES, Algorithm, LearningParams, parse_algorithm
 from alice.learning.rough_sets import CoverageRequest, CoverageResult
-from alice.service.control import ControllerName
 from alice.service.store import LearnedTables, TableSpec
 
 _MAX_WAITING_EPISODES = 16

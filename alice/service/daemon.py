@@ -34,13 +34,13 @@ from typing import TextIO
 
 import cv2
 
+from alice.api.access import resolve_token
+from alice.api.app import UvicornApiServer, build_server, create_app
 from alice.clock import MonotonicClock
 from alice.devices import Devices, open_devices
 from alice.errors import AliceError, DeviceError
 from alice.latest import Latest
 from alice.messages import Frame, Target
-from alice.service.api import UvicornApiServer, build_server, create_app
-from alice.service.api_access import resolve_token
 from alice.service.controller_bank import ControllerBank, FinishedEpisode
 from alice.service.coverage import CoverageOutcome, CoverageUpdater, ProcessCoveragePool
 from alice.service.gc_pauses import GcPauses, freeze_start_up_objects
@@ -51,12 +51,12 @@ from alice.service.robot import LoopState, Robot, RobotParts, percentile
 from alice.service.settings import AliceSettings
 from alice.service.store import LoadStatus, NpzTableStore
 from alice.service.target_stage import TargetStage
-from alice.service.telemetry import TelemetrySink, telemetry_sink
-from alice.service.telemetry_frames import FrameAnnotations
-from alice.service.telemetry_schema import ComponentStatus, HealthRecord
 from alice.servo.limits import ServoLimits, us_to_steps
 from alice.servo.protocol import Channel, ParkMode
 from alice.servo.scheduler import CycleReport, ServoScheduler
+from alice.telemetry.frames import FrameAnnotations
+from alice.telemetry.publisher import TelemetrySink, telemetry_sink
+from alice.telemetry.schema import ComponentStatus, HealthRecord
 from alice.threads import named_executor
 
 log = logging.getLogger(__name__)

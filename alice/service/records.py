@@ -9,9 +9,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from alice.service.control import Health, Status
+from alice.control import Health, Status
 from alice.service.controller_bank import FinishedEpisode
-from alice.service.telemetry_schema import (
+from alice.telemetry.schema import (
     ComponentStatus,
     EpisodeRecord,
     HealthRecord,

@@ -17,10 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from alice.clock import Clock
-from alice.errors import AliceError
-from alice.latest import Latest
-from alice.messages import Frame
-from alice.service.control import (
+from alice.control import (
     ComponentHealth,
     ControllerName,
     ControlRejectedError,
@@ -32,15 +29,18 @@ from alice.service.control import (
     Region,
     Status,
 )
+from alice.errors import AliceError
+from alice.latest import Latest
+from alice.messages import Frame
 from alice.service.controller_bank import ControllerBank
 from alice.service.coverage import CoverageUpdater, ProcessCoveragePool
 from alice.service.gc_pauses import GcPauses
 from alice.service.target_stage import TargetStage
-from alice.service.telemetry import TelemetrySink
 from alice.servo.limits import us_to_steps
 from alice.servo.protocol import Channel, ParkMode
 from alice.servo.scheduler import ServoScheduler
 from alice.servo.serial_link import SerialLink
+from alice.telemetry.publisher import TelemetrySink
 from alice.vision.camera import Camera, CameraState
 from alice.vision.preprocess import DECIMATION_FACTORS
 

@@ -20,15 +20,15 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from alice.api.models import ApiSettings
 from alice.config import deep_merge, env_overrides, read_toml, validate
+from alice.control import ControllerName
 from alice.learning.params import LearningParams
-from alice.service.api_models import ApiSettings
-from alice.service.control import ControllerName
 from alice.service.coverage import CoverageSettings
-from alice.service.telemetry_settings import TelemetrySettings
 from alice.servo.settings import ServoSettings
 from alice.sim.sim_camera import SimCameraSettings
 from alice.sim.trajectories import TrajectoryKind
+from alice.telemetry.settings import TelemetrySettings
 from alice.vision.opencv_camera import OpenCvCameraSettings
 
 _FROZEN = ConfigDict(extra="forbid", frozen=True)

@@ -13,10 +13,10 @@ import threading
 import numpy as np
 import numpy.typing as npt
 
+from alice.control import ControlRejectedError, LocatorMethod
+from alice.control import Region as ApiRegion
 from alice.errors import AliceError
 from alice.messages import Frame, Target
-from alice.service.control import ControlRejectedError, LocatorMethod
-from alice.service.control import Region as ApiRegion
 from alice.service.settings import VisionSettings
 from alice.vision.grey_level_locator import GreyLevelLocator
 from alice.vision.locator import Locator, LostHysteresis

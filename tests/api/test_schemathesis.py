@@ -9,7 +9,7 @@ positive and negative modes, including its boundary "coverage" phase):
   robot's controller and parameters do not change; reads still work, still no 5xx.
 
 Afterwards the daemon must still be running, healthy enough to answer, with no traceback in
-its log. The MJPEG stream never ends, so it is left to ``tests/service/test_api.py``.
+its log. The MJPEG stream never ends, so it is left to ``tests/api/test_api.py``.
 The run is bounded: a few examples per operation, deterministic generation.
 """
 

@@ -9,7 +9,7 @@ import subprocess
 import tomllib
 from pathlib import Path
 
-from alice.service.api_access import CREDENTIAL_NAME
+from alice.api.access import CREDENTIAL_NAME
 from alice.service.settings import AliceSettings, load_settings
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -23,7 +23,7 @@ import pytest
 import zenoh
 
 from alice.service.store import LoadStatus, NpzTableStore
-from alice.service.zenoh_config import ZenohMode, ZenohSettings, open_session
+from alice.telemetry.zenoh_config import ZenohMode, ZenohSettings, open_session
 from tests.faults.conftest import AliceService, ServiceFactory, free_port, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]

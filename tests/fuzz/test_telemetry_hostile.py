@@ -24,12 +24,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from alice.errors import InputFileError
-from alice.service.monitor import MAX_JSON_BYTES, MonitorView, decode_sample
-from alice.service.monitor_record import message_from_line, read_recording, record_line
-from alice.service.telemetry import ZenohTelemetry
-from alice.service.telemetry_schema import RecordKind, StateRecord
-from alice.service.telemetry_settings import TelemetrySettings
-from alice.service.zenoh_config import ZenohSettings, open_session
+from alice.monitor.dashboard import MAX_JSON_BYTES, MonitorView, decode_sample
+from alice.monitor.record import message_from_line, read_recording, record_line
+from alice.telemetry.publisher import ZenohTelemetry
+from alice.telemetry.schema import RecordKind, StateRecord
+from alice.telemetry.settings import TelemetrySettings
+from alice.telemetry.zenoh_config import ZenohSettings, open_session
 
 # what would turn received bytes into code or arbitrary objects
 LOADERS = re.compile(

@@ -4,7 +4,7 @@ decode to a BGR image of the declared size within the limits or are refused with
 ``IndexError`` from a header parser) would be a 500. Real images in other formats (BMP,
 TIFF, WebP, PPM) are refused too: only PNG and JPEG are templates.
 
-``tests/service/test_api.py`` and ``test_api_template.py`` already cover oversized uploads
+``tests/api/test_api.py`` and ``test_api_template.py`` already cover oversized uploads
 (413), text, GIF, truncation, tiny/huge sizes and header bombs by example.
 """
 
@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from alice.service.template_upload import TemplateRejectedError, decode_template
+from alice.api.template_upload import TemplateRejectedError, decode_template
 
 MIN_PX, MAX_W_PX, MAX_H_PX = 8, 640, 480
 

@@ -28,14 +28,14 @@ import pytest
 import zenoh
 
 from alice.service.store import LoadStatus, NpzTableStore
-from alice.service.telemetry_schema import (
+from alice.telemetry.schema import (
     EpisodeRecord,
     FrameInfo,
     HealthRecord,
     StateRecord,
     check_schema,
 )
-from alice.service.zenoh_config import ZenohSettings, open_session
+from alice.telemetry.zenoh_config import ZenohSettings, open_session
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 

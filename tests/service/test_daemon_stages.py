@@ -15,7 +15,7 @@ from alice.service.coverage import ProcessCoveragePool
 from alice.service.daemon import TaskGraph
 from alice.service.notify import SystemdNotifier
 from alice.service.settings import load_settings
-from alice.service.telemetry import NullTelemetry
+from alice.telemetry.publisher import NullTelemetry
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from alice.clock import ManualClock
+from alice.control import ControlRejectedError, Region
 from alice.messages import Frame
-from alice.service.control import ControlRejectedError, Region
 from alice.service.pose_history import PoseHistory
 from alice.service.settings import VisionSettings
 from alice.service.target_stage import TargetStage

@@ -1,6 +1,6 @@
 """What the control API may ask of the running robot: snapshots and intents, nothing more.
 
-The daemon implements :class:`RobotControl`; the HTTP layer (``alice.service.api``) only
+The daemon implements :class:`RobotControl`; the HTTP layer (``alice.api.app``) only
 talks to this protocol, so a fake in ``tests/`` stands in for the daemon. Every method is
 called on the daemon's event loop and must return promptly: a read returns the newest
 snapshot the stages already published, a write posts an intent (a mailbox write, a flag) that

@@ -27,9 +27,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import SecretStr
 
-from alice.service.api import UvicornApiServer, build_server, create_app
-from alice.service.api_models import ApiSettings
-from alice.service.control import (
+from alice.api.app import UvicornApiServer, build_server, create_app
+from alice.api.models import ApiSettings
+from alice.control import (
     CONTROLLER_NAMES,
     ComponentHealth,
     ControllerName,

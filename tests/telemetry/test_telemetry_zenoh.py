@@ -17,9 +17,9 @@ import pytest
 import zenoh
 
 from alice.clock import ManualClock
-from alice.service.telemetry import FrameOutcome, NullTelemetry, ZenohTelemetry, telemetry_sink
-from alice.service.telemetry_frames import EncodedFrame, FrameAnnotations, JpegFrameEncoder
-from alice.service.telemetry_schema import (
+from alice.telemetry.frames import EncodedFrame, FrameAnnotations, JpegFrameEncoder
+from alice.telemetry.publisher import FrameOutcome, NullTelemetry, ZenohTelemetry, telemetry_sink
+from alice.telemetry.schema import (
     ComponentStatus,
     EpisodeRecord,
     FrameInfo,
@@ -28,8 +28,8 @@ from alice.service.telemetry_schema import (
     StateRecord,
     TargetBox,
 )
-from alice.service.telemetry_settings import TelemetrySettings
-from alice.service.zenoh_config import ZenohMode, ZenohSettings, open_session
+from alice.telemetry.settings import TelemetrySettings
+from alice.telemetry.zenoh_config import ZenohMode, ZenohSettings, open_session
 
 WAIT_S = 10.0  # upper bound for deliveries on a loaded machine; passing tests take ms
 

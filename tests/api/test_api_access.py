@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 from pydantic import SecretStr
 
+from alice.api.access import ApiToken, check_bind, is_loopback, resolve_token
+from alice.api.app import build_server, create_app
+from alice.api.models import ApiSettings
 from alice.errors import ConfigError
-from alice.service.api import build_server, create_app
-from alice.service.api_access import ApiToken, check_bind, is_loopback, resolve_token
-from alice.service.api_models import ApiSettings
 
 GOOD = "abcdefghijklmnop0123456789"
 

@@ -10,7 +10,7 @@ import pytest
 
 from alice.clock import ManualClock
 from alice.messages import Target
-from alice.service.telemetry_frames import (
+from alice.telemetry.frames import (
     FrameAnnotations,
     JpegFrameEncoder,
     LatestOnlyWorker,
@@ -18,7 +18,7 @@ from alice.service.telemetry_frames import (
     encode_jpeg,
     render_frame,
 )
-from alice.service.telemetry_schema import TargetBox
+from alice.telemetry.schema import TargetBox
 
 
 def test_rate_gate_passes_every_third_frame_of_a_jittery_30fps_camera() -> None:

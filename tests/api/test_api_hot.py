@@ -12,10 +12,10 @@ import httpx
 import pytest
 from pydantic import SecretStr
 
-from alice.service.api_hot import HotReads, Snapshot
-from alice.service.api_models import ApiSettings
-from alice.service.control import Health, Status
-from tests.service.test_api import AUTH, TOKEN, FakeRobot, serve_in_thread
+from alice.api.hot import HotReads, Snapshot
+from alice.api.models import ApiSettings
+from alice.control import Health, Status
+from tests.api.test_api import AUTH, TOKEN, FakeRobot, serve_in_thread
 
 
 class Clock:

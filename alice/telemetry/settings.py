@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from alice.service.telemetry_schema import ROBOT_ID_PATTERN, is_robot_id
-from alice.service.zenoh_config import ZenohSettings
+from alice.telemetry.schema import ROBOT_ID_PATTERN, is_robot_id
+from alice.telemetry.zenoh_config import ZenohSettings
 
 
 class TelemetrySettings(BaseModel):

@@ -20,10 +20,10 @@ from rich.live import Live
 
 from alice.config import validate
 from alice.errors import AliceError, ConfigError
-from alice.service.monitor import MonitorMessage, MonitorView, decode_sample, render_dashboard
-from alice.service.monitor_record import FrameSaver, Recorder, read_recording
-from alice.service.telemetry_schema import RecordKind, is_robot_id, key_for, parse_key
-from alice.service.zenoh_config import DEFAULT_LISTEN, ZenohSettings, open_session
+from alice.monitor.dashboard import MonitorMessage, MonitorView, decode_sample, render_dashboard
+from alice.monitor.record import FrameSaver, Recorder, read_recording
+from alice.telemetry.schema import RecordKind, is_robot_id, key_for, parse_key
+from alice.telemetry.zenoh_config import DEFAULT_LISTEN, ZenohSettings, open_session
 
 DRAIN_PERIOD_S = 0.02
 REFRESH_HZ = 4.0

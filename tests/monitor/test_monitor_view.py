@@ -13,7 +13,7 @@ import pytest
 from rich.console import Console
 
 from alice.errors import InputFileError
-from alice.service.monitor import (
+from alice.monitor.dashboard import (
     MonitorMessage,
     MonitorView,
     decode_sample,
@@ -21,8 +21,8 @@ from alice.service.monitor import (
     rms,
     sparkline,
 )
-from alice.service.monitor_record import FrameSaver, Recorder, read_recording, record_line
-from alice.service.telemetry_schema import (
+from alice.monitor.record import FrameSaver, Recorder, read_recording, record_line
+from alice.telemetry.schema import (
     ComponentStatus,
     EpisodeRecord,
     FrameInfo,

@@ -25,7 +25,7 @@ from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
-from alice.service.telemetry_schema import (
+from alice.telemetry.schema import (
     EpisodeRecord,
     FrameInfo,
     HealthRecord,

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from alice.service.control import ComponentHealth, Health, Status
-from alice.service.telemetry_schema import (
+from alice.control import ComponentHealth, Health, Status
+from alice.telemetry.schema import (
     SCHEMA_VERSION,
     HealthRecord,
     RecordKind,

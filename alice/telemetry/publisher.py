@@ -16,7 +16,7 @@ or never-opened session are counted in :class:`TelemetryStats` and logged (rate-
 so telemetry degrades before control does. If the session cannot be opened at start (a
 client with no router yet), the daemon runs on and the sink retries with backoff.
 
-Key expressions and payloads are defined once, in :mod:`alice.service.telemetry_schema`.
+Key expressions and payloads are defined once, in :mod:`alice.telemetry.schema`.
 """
 
 from __future__ import annotations
@@ -38,16 +38,16 @@ from pydantic import ValidationError
 
 from alice.clock import Clock, MonotonicClock
 from alice.config import describe_validation_error
+from alice.control import JpegFrame
 from alice.errors import ConfigError, DeviceError
-from alice.service.control import JpegFrame
-from alice.service.telemetry_frames import (
+from alice.telemetry.frames import (
     EncodedFrame,
     FrameAnnotations,
     JpegFrameEncoder,
     LatestOnlyWorker,
     RateGate,
 )
-from alice.service.telemetry_schema import (
+from alice.telemetry.schema import (
     EpisodeRecord,
     FrameInfo,
     HealthRecord,
@@ -57,8 +57,8 @@ from alice.service.telemetry_schema import (
     TelemetryStats,
     key_for,
 )
-from alice.service.telemetry_settings import TelemetrySettings
-from alice.service.zenoh_config import open_session
+from alice.telemetry.settings import TelemetrySettings
+from alice.telemetry.zenoh_config import open_session
 
 log = logging.getLogger(__name__)
 R = TypeVar("R", bound=TelemetryRecord)

@@ -22,10 +22,10 @@ from typing import Any
 import pytest
 import zenoh
 
-from alice.service.telemetry import ZenohTelemetry
-from alice.service.telemetry_schema import StateRecord
-from alice.service.telemetry_settings import TelemetrySettings
-from alice.service.zenoh_config import ZenohMode, ZenohSettings
+from alice.telemetry.publisher import ZenohTelemetry
+from alice.telemetry.schema import StateRecord
+from alice.telemetry.settings import TelemetrySettings
+from alice.telemetry.zenoh_config import ZenohMode, ZenohSettings
 
 ROUTER_CONFIG = Path(__file__).resolve().parents[2] / "deploy" / "zenohd.json5"
 WAIT_S = 10.0

@@ -11,8 +11,8 @@ import zenoh
 
 from alice.config import validate
 from alice.errors import ConfigError
-from alice.service.telemetry_settings import TelemetrySettings
-from alice.service.zenoh_config import (
+from alice.telemetry.settings import TelemetrySettings
+from alice.telemetry.zenoh_config import (
     ZenohMode,
     ZenohSettings,
     build_zenoh_config,

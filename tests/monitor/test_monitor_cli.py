@@ -17,10 +17,10 @@ import pytest
 import zenoh
 
 from alice.cli import main
-from alice.service.monitor_record import Recorder, read_recording
-from alice.service.telemetry import ZenohTelemetry
-from alice.service.telemetry_frames import FrameAnnotations
-from alice.service.telemetry_schema import (
+from alice.monitor.record import Recorder, read_recording
+from alice.telemetry.frames import FrameAnnotations
+from alice.telemetry.publisher import ZenohTelemetry
+from alice.telemetry.schema import (
     ComponentStatus,
     EpisodeRecord,
     FrameInfo,
@@ -29,8 +29,8 @@ from alice.service.telemetry_schema import (
     StateRecord,
     TargetBox,
 )
-from alice.service.telemetry_settings import TelemetrySettings
-from alice.service.zenoh_config import ZenohSettings
+from alice.telemetry.settings import TelemetrySettings
+from alice.telemetry.zenoh_config import ZenohSettings
 
 PROCESS_TIMEOUT_S = 60.0
 
@@ -195,7 +195,7 @@ async def test_zenoh_without_a_robot_is_told_apart() -> None:
 
 
 def test_replay_renders_a_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from alice.service.monitor import decode_sample
+    from alice.monitor.dashboard import decode_sample
 
     path = tmp_path / "r.jsonl"
     with Recorder(path) as rec:

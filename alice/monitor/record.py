@@ -12,7 +12,7 @@ A recording is JSON lines, one object per received message, self-contained:
     a payload that was not JSON, kept verbatim for later inspection.
 
 :func:`read_recording` rebuilds each sample and decodes it with the same
-:func:`~alice.service.monitor.decode_sample` the live monitor uses.
+:func:`~alice.monitor.dashboard.decode_sample` the live monitor uses.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from types import TracebackType
 from typing import IO, Any, Self
 
 from alice.errors import InputFileError
-from alice.service.monitor import MonitorMessage, decode_sample
-from alice.service.telemetry_schema import FrameInfo, RecordKind
+from alice.monitor.dashboard import MonitorMessage, decode_sample
+from alice.telemetry.schema import FrameInfo, RecordKind
 
 
 def _json_or_none(data: bytes | None) -> Any:

@@ -7,7 +7,7 @@ The server binds its own socket (a port in use is a clear error, not ``sys.exit`
 installs no signal handlers: the daemon owns SIGTERM/SIGINT.
 
 Reads (health, status, controller, params, metrics, view, stream) are open; every mutating
-endpoint needs ``Authorization: Bearer <token>`` (see ``alice.service.api_access``). Handlers
+endpoint needs ``Authorization: Bearer <token>`` (see ``alice.api.access``). Handlers
 run on the event loop and only take snapshots or post intents; the one costly step, decoding
 an uploaded template, runs in a worker thread.
 """
@@ -37,12 +37,11 @@ from starlette.staticfiles import StaticFiles
 from swagger_ui_bundle import swagger_ui_path
 
 from alice import __version__
-from alice.errors import ConfigError
-from alice.service import prometheus
-from alice.service.api_access import ApiToken, check_bind, is_loopback, resolve_token
-from alice.service.api_hot import HotReads, Snapshot
-from alice.service.api_middleware import BodyLimit, RequestCounter
-from alice.service.api_models import (
+from alice.api import prometheus
+from alice.api.access import ApiToken, check_bind, is_loopback, resolve_token
+from alice.api.hot import HotReads, Snapshot
+from alice.api.middleware import BodyLimit, RequestCounter
+from alice.api.models import (
     Ack,
     ApiSettings,
     ControllerChoice,
@@ -51,7 +50,8 @@ from alice.service.api_models import (
     Problem,
     TemplateAccepted,
 )
-from alice.service.control import (
+from alice.api.template_upload import TemplateRejectedError, decode_template
+from alice.control import (
     ControlRejectedError,
     Health,
     Metric,
@@ -61,7 +61,7 @@ from alice.service.control import (
     RobotControl,
     Status,
 )
-from alice.service.template_upload import TemplateRejectedError, decode_template
+from alice.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +136,7 @@ def _token_first(token: ApiToken, failures: Counter[str]) -> Any:
 
 
 def _snapshots(control: RobotControl, max_age_s: float) -> dict[str, Snapshot]:
-    """The hot reads, served from pre-serialised snapshots (see ``alice.service.api_hot``)."""
+    """The hot reads, served from pre-serialised snapshots (see ``alice.api.hot``)."""
 
     def health() -> tuple[Health, int]:
         snapshot = control.health()
@@ -320,7 +320,7 @@ def _view_routes(
     failures: Counter[str],
 ) -> None:
     kw: dict[str, Any] = {"tags": ["view"]}
-    page = resources.files("alice.service").joinpath("view.html").read_text(encoding="utf-8")
+    page = resources.files("alice.api").joinpath("view.html").read_text(encoding="utf-8")
 
     @app.get("/metrics", response_class=Response, **kw)
     async def metrics() -> Response:

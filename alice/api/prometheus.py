@@ -6,7 +6,7 @@ import math
 import re
 from collections.abc import Iterable
 
-from alice.service.control import Metric, MetricKind
+from alice.control import Metric, MetricKind
 
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 _METRIC_NAME = re.compile(r"[a-zA-Z_:][a-zA-Z0-9_:]*")

@@ -13,7 +13,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator
 
-from alice.service.control import (
+from alice.control import (
     CONTROLLER_NAMES,
     ControllerName,
     Grid,

@@ -19,8 +19,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from alice.api.models import ApiSettings
 from alice.errors import ConfigError
-from alice.service.api_models import ApiSettings
 
 TOKEN_ENV = "ALICE_API_TOKEN"
 CREDENTIAL_NAME = "api-token"

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from alice.service.template_upload import TemplateRejectedError, decode_template, image_size
+from alice.api.template_upload import TemplateRejectedError, decode_template, image_size
 
 
 def encoded(ext: str, w: int, h: int, params: list[int] | None = None) -> bytes:

@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from alice.clock import Clock
 from alice.messages import Target
-from alice.service.telemetry_schema import TargetBox
+from alice.telemetry.schema import TargetBox
 from alice.threads import named_executor
 
 log = logging.getLogger(__name__)

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from alice.service.control import Metric, MetricKind
-from alice.service.prometheus import render
+from alice.api.prometheus import render
+from alice.control import Metric, MetricKind
 
 
 def test_groups_samples_under_one_help_and_type() -> None:
