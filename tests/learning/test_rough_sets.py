@@ -319,3 +319,33 @@ def test_approximations_bracket_the_set_and_variants_stay_in_unit_interval(
     assert np.array_equal(boundary(labels, target), up & ~low)
     for variant in CoverageVariant:
         assert 0.0 <= average_rough_coverage(labels, low, variant) <= 1.0
+
+
+def test_literal_nu_bar_is_zero_when_every_class_mixes_acceptable_and_not() -> None:
+    # (S4, hold, 0.5) and (S4, hold, 0.5625): one class (same reward bin), mean 0.53125,
+    # only the second row acceptable, so B_*D = ∅ and ν̄ = 0, not 1 / (number of classes).
+    result = compute_nu_bar(CoverageRequest(ethogram((0, 4, 0, 0.5), (5, 4, 0, 0.5625))))
+    assert (result.n_classes, result.n_acceptable, result.lower_size) == (1, 1, 0)
+    assert result.nu_bar == 0.0
+    # Three identical acceptable rows: one class, wholly acceptable: ν̄ = 1 = 1 / 1.
+    same = compute_nu_bar(CoverageRequest(ethogram(*[(t, 4, 0, 0.5) for t in (0, 5, 10)])))
+    assert (same.n_classes, same.lower_size, same.nu_bar) == (1, 3, 1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(random_tables, st.data())
+def test_class_average_is_one_over_the_classes_for_any_non_empty_subset(
+    table: tuple[list[int], list[int], list[float]], data: st.DataObject
+) -> None:
+    # The identity needs only a partition and a non-empty subset, not a union of classes.
+    states, actions, _ = table
+    labels = partition(np.column_stack([states, actions]))
+    subset = np.array(
+        data.draw(st.lists(st.booleans(), min_size=len(states), max_size=len(states)))
+    )
+    if not subset.any():
+        subset[data.draw(st.integers(0, len(states) - 1))] = True
+    n_classes = len(set(zip(states, actions, strict=True)))
+    assert average_rough_coverage(labels, subset, CoverageVariant.LITERAL) == pytest.approx(
+        1 / n_classes
+    )
