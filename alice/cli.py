@@ -20,6 +20,10 @@ from alice.errors import AliceError
 
 # name -> (module, one-line help). Add a line here when a sub-system grows a command.
 COMMANDS: dict[str, tuple[str, str]] = {
+    "doctor": (
+        "alice.doctor.cli",
+        "can this board run the robot? devices, a measured run, a verdict",
+    ),
     "experiment": ("alice.experiments.cli", "reproduce the paper's experiments (Table I, sweeps)"),
     "track": ("alice.vision.cli", "locate a template in footage or a camera, a CSV row per frame"),
     "virtual-pic": ("alice.sim.virtual_pic_cli", "simulated PIC behind a pty (prints its path)"),

@@ -23,8 +23,10 @@ from alice.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-#: Fraction of ``WATCHDOG_USEC`` between keep-alives (sd_watchdog_enabled(3) advises half).
-PING_FRACTION = 0.5
+#: Fraction of ``WATCHDOG_USEC`` between keep-alives. sd_watchdog_enabled(3) advises at most
+#: half; a quarter (0.75 s under ``WatchdogSec=3s``) lets one late keep-alive be told from a
+#: stall long before systemd's limit (a silence over 1.5 s is already two missed pings).
+PING_FRACTION = 0.25
 
 
 def socket_address(notify_socket: str) -> str | bytes:
@@ -42,7 +44,7 @@ def socket_address(notify_socket: str) -> str | bytes:
 def watchdog_interval_s(environ: Mapping[str, str], pid: int | None = None) -> float | None:
     """How often to send ``WATCHDOG=1``, or ``None`` if the watchdog is not enabled for us.
 
-    ``WATCHDOG_USEC`` is systemd's timeout in microseconds; we ping at half of it. If
+    ``WATCHDOG_USEC`` is systemd's timeout in microseconds; we ping at a quarter of it. If
     ``WATCHDOG_PID`` names another process the watchdog is not ours.
     """
     raw_usec = environ.get("WATCHDOG_USEC")

@@ -123,12 +123,12 @@ def test_socket_address_forms() -> None:
         socket_address("relative/notify")
 
 
-def test_watchdog_interval_is_half_of_watchdog_usec() -> None:
+def test_watchdog_interval_is_a_quarter_of_watchdog_usec() -> None:
     assert watchdog_interval_s({}) is None
-    assert watchdog_interval_s({"WATCHDOG_USEC": "2000000"}) == pytest.approx(1.0)
-    # 30 s WatchdogSec → ping every 15 s
+    assert watchdog_interval_s({"WATCHDOG_USEC": "2000000"}) == pytest.approx(0.5)
+    # 30 s WatchdogSec → ping every 7.5 s
     env = {"WATCHDOG_USEC": "30000000", "WATCHDOG_PID": "4242"}
-    assert watchdog_interval_s(env, pid=4242) == pytest.approx(15.0)
+    assert watchdog_interval_s(env, pid=4242) == pytest.approx(7.5)
     assert watchdog_interval_s(env, pid=4243) is None  # the watchdog is another process's
 
 
