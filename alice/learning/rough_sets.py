@@ -12,9 +12,10 @@ Two layers:
 Rough coverage of a class by the lower approximation of the acceptable behaviours D is
 ν([x]_B, B_*D) = |[x]_B ∩ B_*D| / |B_*D|. Because the classes partition the objects,
 Σ |[x]_B ∩ S| = |S| for any non-empty S, so the *literal* class average of ν equals
-1 / (number of classes) whenever B_*D ≠ ∅ (and we define ν̄ = 0 when B_*D = ∅). Two variants depend on how good the
-behaviour was: ``OBJECTS`` averages ν over rows instead of classes, and ``INCLUSION``
-averages |[x]_B ∩ B_*D| / |[x]_B| over classes (the share of classes that lie wholly in D).
+1 / (number of classes) whenever B_*D ≠ ∅ (and we define ν̄ = 0 when B_*D = ∅). Two
+variants depend on how good the behaviour was: ``OBJECTS`` averages ν over rows instead
+of classes, and ``INCLUSION`` averages |[x]_B ∩ B_*D| / |[x]_B| over classes (the share of
+classes that lie wholly in D).
 """
 
 from __future__ import annotations
