@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
 import logging
 import os
 import signal
@@ -439,7 +438,7 @@ class TaskGraph:
         }
         runtime = ComponentStatus(
             ok=True,
-            detail=f"{gc.get_freeze_count()} objects frozen after start-up",
+            detail=f"{self.gc.frozen_objects} objects frozen after start-up",
             counters=self.gc.counters(),
         )
         uptime_s = self.robot.status().uptime_s
@@ -501,6 +500,7 @@ async def run_daemon(
             await graph.prepare()
             if settings.loop.gc_freeze:
                 took_ms, frozen = freeze_start_up_objects()
+                graph.gc.frozen_objects = frozen  # gc.get_freeze_count() walks them: ~24 ms
                 log.info("GC: %d start-up objects frozen (%.1f ms)", frozen, took_ms)
             graph.gc.install()  # after the freeze: it counts the pauses of tracking only
             run = asyncio.create_task(graph.run(), name="task-graph")

@@ -39,6 +39,7 @@ class GcPauses:
     collections: dict[int, int] = field(default_factory=lambda: dict.fromkeys(GENERATIONS, 0))
     max_ms: dict[int, float] = field(default_factory=lambda: dict.fromkeys(GENERATIONS, 0.0))
     total_ms: float = 0.0
+    frozen_objects: int = 0  # counted once at the freeze; get_freeze_count() is O(n)
     _started_s: float | None = field(default=None, init=False)
 
     def __call__(self, phase: str, info: dict[str, Any]) -> None:
