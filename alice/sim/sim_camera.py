@@ -7,6 +7,14 @@ x right and y up, origin at the scene centre. The target appears in the image at
 ``centre + (x − pan, −(y − tilt))`` (sub-pixel exact); the background is shifted by the
 pose rounded to whole pixels, which only moves texture.
 
+What it delivers is what a UVC webcam sends (``pixel_format``): by default MJPG — each
+render JPEG-encoded at ``jpeg_quality`` — or YUYV (packed 4:2:2), or BGR (a camera whose
+frames OpenCV already converted). ``raw_frame`` gives the buffer as ``cv2.VideoCapture``
+would with ``CAP_PROP_CONVERT_RGB`` off (``SimCapture`` serves it), and ``read`` turns it
+into a ``Frame`` with ``alice.vision.acquisition.delivered_frame``, the code the robot's
+camera uses: the simulated daemon pays the decode a real camera costs. The encode is the
+simulated camera's own cost (about 0.7 ms at 640×480 q80), on its own thread.
+
 Options: illumination drift (a global gain ``1 + drift_gain·sin(2π t / drift_period_s)``,
 the time-of-day lighting the paper blames for its classical tracker's error), sensor noise
 (Gaussian, σ in grey levels, drawn from a pre-generated bank at a random offset each frame)
@@ -19,16 +27,17 @@ import asyncio
 import math
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import cast
+from typing import Literal, cast
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from alice.clock import Clock, MonotonicClock
 from alice.messages import Frame
 from alice.sim.scene import BgrImage, Sprite, background, insulator
 from alice.threads import named_executor
+from alice.vision.acquisition import PixelFormat, delivered_frame
 from alice.vision.camera import CameraHealth, CameraState
 
 PoseFn = Callable[[], tuple[float, float]]
@@ -49,6 +58,17 @@ class SimCameraSettings(BaseModel):
     noise_sigma: float = Field(default=0.0, ge=0.0, le=64.0)
     blur_sigma_px: float = Field(default=0.0, ge=0.0, le=16.0)
     seed: int = 0
+    # What the simulated camera sends: a UVC webcam's MJPG by default.
+    pixel_format: Literal["MJPG", "YUYV", "BGR"] = "MJPG"
+    jpeg_quality: int = Field(default=80, ge=1, le=100)
+
+    @model_validator(mode="after")
+    def _even_yuyv_width(self) -> SimCameraSettings:
+        if self.pixel_format == "YUYV" and self.width_px % 2:
+            raise ValueError(
+                f"YUYV needs an even width_px (two pixels share U and V); got {self.width_px}"
+            )
+        return self
 
 
 class SimCamera:
@@ -80,12 +100,40 @@ class SimCamera:
 
     # -- the Camera protocol ------------------------------------------------------------
     def read(self) -> Frame:
-        """Render the view now (about 1 ms at 640×480, see docs/BENCHMARKS.md)."""
+        """Render the view now (about 1 ms at 640×480, see docs/BENCHMARKS.md) and deliver it
+        in the camera's pixel format."""
+        return self._deliver()[0]
+
+    def read_raw(self) -> BgrImage:
+        """Like ``read``, but the buffer as a capture returns it (see ``raw_frame``)."""
+        return self._deliver()[1]
+
+    def _deliver(self) -> tuple[Frame, BgrImage]:
         t_s = self._clock.now_s()
-        image = self.render(self._pose(), self._target(), t_s)
+        raw = self.raw_frame(self.render(self._pose(), self._target(), t_s))
         self._seq += 1
-        self._last = Frame(image, self._seq, t_s)
-        return self._last
+        s = self.settings
+        self._last = delivered_frame(
+            raw, self.pixel_format, (s.width_px, s.height_px), self._seq, t_s, name="sim camera"
+        )
+        return self._last, raw
+
+    @property
+    def pixel_format(self) -> PixelFormat:
+        return PixelFormat[self.settings.pixel_format]
+
+    def raw_frame(self, image: BgrImage) -> BgrImage:
+        """``image`` as the camera sends it: a 1×N JPEG, an H×W×2 YUYV array, or as is."""
+        fmt = self.pixel_format
+        if fmt == PixelFormat.MJPG:
+            quality = [cv2.IMWRITE_JPEG_QUALITY, self.settings.jpeg_quality]
+            ok, buf = cv2.imencode(".jpg", image, quality)
+            if not ok:
+                raise ValueError(f"OpenCV could not JPEG-encode a {image.shape} frame")
+            return cast(BgrImage, buf.reshape(1, -1))
+        if fmt == PixelFormat.YUYV:
+            return cast(BgrImage, cv2.cvtColor(image, cv2.COLOR_BGR2YUV_YUYV))
+        return image
 
     async def wait_frame(
         self, after_seq: int = 0, max_age_ms: float | None = None, timeout_ms: float | None = None

@@ -16,6 +16,10 @@ Faults come from a control file (``[sim] camera_fault_file``) holding one word:
 
 ``freeze`` and ``stall`` hit only a capture opened before the word was written, so the
 supervisor's reopen is what ends them, as it does for a real glitching driver.
+
+Frames come as a V4L2 capture with ``CAP_PROP_CONVERT_RGB`` off gives them, in the
+camera's ``pixel_format`` (``SimCamera.raw_frame``: MJPG bytes by default), so the
+camera's reader and decoders run exactly as on the robot.
 """
 
 from __future__ import annotations
@@ -32,6 +36,8 @@ import cv2
 
 from alice.errors import DeviceError
 from alice.sim.sim_camera import SimCamera
+from alice.vision.acquisition import PixelFormat, fourcc_code
+from alice.vision.camera_controls import CameraControls
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +115,8 @@ class SimCapture:
         self._switch = switch
         self._opened_generation = switch.current().generation
         self._period_s = 1.0 / camera.settings.fps
+        self.pixel_format = camera.pixel_format
+        self.controls: CameraControls | None = None  # the simulation has no controls to set
         self._next_s = time.monotonic()
         self._last: Any = None
 
@@ -125,7 +133,7 @@ class SimCapture:
         time.sleep(max(0.0, self._next_s - time.monotonic()))
         if hit and reading.fault == CameraFault.FREEZE and self._last is not None:
             return True, self._last.copy()
-        self._last = self._camera.read().image
+        self._last = self._camera.read_raw()
         return True, self._last
 
     def get(self, prop_id: int) -> float:
@@ -134,7 +142,10 @@ class SimCapture:
             cv2.CAP_PROP_FRAME_WIDTH: float(s.width_px),
             cv2.CAP_PROP_FRAME_HEIGHT: float(s.height_px),
             cv2.CAP_PROP_FPS: s.fps,
+            cv2.CAP_PROP_CONVERT_RGB: float(self.pixel_format == PixelFormat.BGR),
         }
+        if self.pixel_format != PixelFormat.BGR:
+            values[cv2.CAP_PROP_FOURCC] = float(fourcc_code(self.pixel_format))
         return values.get(prop_id, 0.0)
 
     def release(self) -> None:

@@ -29,6 +29,7 @@ class CameraHealth:
     frames: int
     reopen_count: int
     last_error: str
+    bad_frames: int = 0  # buffers skipped because they could not be a frame (see acquisition)
 
 
 class Camera(Protocol):

@@ -20,8 +20,9 @@ from numpy.lib.stride_tricks import as_strided
 
 from alice.errors import ConfigError
 from alice.messages import Frame, Target
+from alice.vision.acquisition import grey_for
 from alice.vision.locator import LostHysteresis
-from alice.vision.preprocess import GreyImage, check_factor, decimate, preprocess
+from alice.vision.preprocess import GreyImage, check_factor, decimate
 from alice.vision.template import Template
 from alice.vision.template_locator import trim_to_factor
 
@@ -79,7 +80,7 @@ class GreyLevelLocator:
         self._hysteresis.reset()
 
     def locate(self, frame: Frame) -> Target:
-        image = preprocess(frame.image, self._factor)
+        image = grey_for(frame, self._factor)
         return self.locate_processed(image, frame.seq, frame.t_s)
 
     def locate_processed(self, image: GreyImage, frame_seq: int = 0, t_s: float = 0.0) -> Target:

@@ -16,42 +16,50 @@ A device whose reads never return cannot always be reopened in the same process:
 ``max_stuck_readers`` abandoned readers the camera stops opening new ones and says so.
 The event loop only ever takes a lock for a pointer swap: ``wait_frame`` is woken through
 ``loop.call_soon_threadsafe``.
+
+A live camera is asked for its pixel format (``fourcc``: MJPG, YUYV, or ``auto`` = what
+the driver picks) and, with ``raw_frames`` on, delivers its buffers unconverted
+(``CAP_PROP_CONVERT_RGB`` off): the reader only checks them and publishes
+``alice.vision.acquisition.delivered_frame``, and whoever needs pixels decodes by the
+cheapest route (a ÷4 grey image straight from the JPEG). Exposure, white balance and gain
+are applied on every open (``alice.vision.camera_controls``); what the camera accepted is
+logged and kept in ``controls()``. A buffer that cannot be a frame (a truncated JPEG, a
+YUYV buffer of the wrong size) is skipped and counted in ``health().bad_frames``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import threading
 import time
-from collections.abc import Callable
-from typing import Any, Protocol, cast
+from typing import Literal, cast
 
 import cv2
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from alice.errors import DeviceError
 from alice.messages import Frame
 from alice.threads import name_os_thread
+from alice.vision.acquisition import FrameDecodeError, delivered_frame
 from alice.vision.camera import CameraHealth, CameraState
-from alice.vision.sources import Source, SourceKind, parse_source
+from alice.vision.camera_controls import CameraControls, ControlRequest
+from alice.vision.sources import parse_source
+from alice.vision.video_capture import (
+    Capture,
+    Opener,
+    check_format,
+    delivered_format,
+    open_video_capture,
+)
+
+__all__ = ["Capture", "OpenCvCamera", "OpenCvCameraSettings", "check_format", "open_video_capture"]
 
 Image = npt.NDArray[np.uint8]
-
-
-class Capture(Protocol):
-    """The part of ``cv2.VideoCapture`` the camera uses."""
-
-    def read(self) -> tuple[bool, Any]: ...  # (ok, BGR uint8 image or None)
-
-    def get(self, prop_id: int) -> float: ...
-
-    def release(self) -> None: ...
-
-
-Opener = Callable[[], Capture]
+log = logging.getLogger(__name__)
 
 
 class OpenCvCameraSettings(BaseModel):
@@ -70,47 +78,60 @@ class OpenCvCameraSettings(BaseModel):
     backoff_initial_s: float = Field(default=0.1, gt=0.0)
     backoff_max_s: float = Field(default=5.0, gt=0.0)
     max_stuck_readers: int = Field(default=3, ge=1)  # abandoned readers before giving up
+    # What a live camera sends: MJPG, YUYV, or "auto" (what the driver picks; V4L2 tries
+    # YUYV before MJPG). Files and URLs are decoded by OpenCV whatever this says.
+    fourcc: Literal["auto", "MJPG", "YUYV"] = "auto"
+    # Take MJPG/YUYV buffers as sent and decode here by the cheapest route (a reduced JPEG
+    # decode, the Y plane); false lets OpenCV convert every frame to BGR (the reference).
+    raw_frames: bool = True
+    # Each control: a value locks it, "auto" makes it automatic, omitted leaves it as is.
+    exposure_ms: float | Literal["auto"] | None = Field(default=None)
+    white_balance_k: float | Literal["auto"] | None = Field(default=None)
+    gain: float | None = Field(default=None, ge=0.0)
+
+    def control_request(self) -> ControlRequest:
+        """The exposure / white balance / gain part of these settings."""
+        return ControlRequest(self.exposure_ms, self.white_balance_k, self.gain)
+
+    @field_validator("fourcc", mode="before")
+    @classmethod
+    def _fourcc_upper(cls, value: object) -> object:
+        if isinstance(value, str) and value.strip().lower() != "auto":
+            return value.strip().upper()
+        return value.strip().lower() if isinstance(value, str) else value
+
+    @field_validator("exposure_ms")
+    @classmethod
+    def _exposure_range(cls, value: float | str | None) -> float | str | None:
+        if isinstance(value, float) and not 0.1 <= value <= 10_000.0:
+            raise ValueError(
+                f"exposure_ms must be 'auto' or 0.1–10000 ms (a frame at 30 fps lasts 33 ms); "
+                f"got {value:g}"
+            )
+        return value
+
+    @field_validator("white_balance_k")
+    @classmethod
+    def _wb_range(cls, value: float | str | None) -> float | str | None:
+        if isinstance(value, float) and not 1000.0 <= value <= 15_000.0:
+            raise ValueError(
+                f"white_balance_k must be 'auto' or a colour temperature of 1000–15000 K "
+                f"(daylight ≈ 5500); got {value:g}"
+            )
+        return value
+
+    @model_validator(mode="after")
+    def _even_yuyv_width(self) -> OpenCvCameraSettings:
+        if self.fourcc == "YUYV" and self.width_px is not None and self.width_px % 2:
+            raise ValueError(
+                f"YUYV needs an even width_px (two pixels share U and V); got {self.width_px}"
+            )
+        return self
 
 
-def open_video_capture(source: Source, settings: OpenCvCameraSettings) -> Capture:
-    """Open ``source`` with OpenCV, apply the requested format, and check what it gives."""
-    cap = cv2.VideoCapture(source.target)
-    if not cap.isOpened():
-        cap.release()
-        raise DeviceError(f"camera {source.text!r} cannot be opened; check it is connected")
-    if source.kind != SourceKind.FILE:
-        if settings.width_px is not None:
-            cap.set(cv2.CAP_PROP_FRAME_WIDTH, settings.width_px)
-        if settings.height_px is not None:
-            cap.set(cv2.CAP_PROP_FRAME_HEIGHT, settings.height_px)
-        if settings.fps is not None:
-            cap.set(cv2.CAP_PROP_FPS, settings.fps)
-    try:
-        check_format(source.text, cast(Capture, cap), settings)
-    except DeviceError:
-        cap.release()
-        raise
-    return cast(Capture, cap)
-
-
-def check_format(name: str, cap: Capture, settings: OpenCvCameraSettings) -> None:
-    """Raise ``DeviceError`` if the capture's size or frame rate differs from the request."""
-    w_px = round(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
-    h_px = round(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-    want_w = settings.width_px if settings.width_px is not None else w_px
-    want_h = settings.height_px if settings.height_px is not None else h_px
-    if (w_px, h_px) != (want_w, want_h):
-        raise DeviceError(
-            f"camera {name!r} gives {w_px}×{h_px} frames, but {want_w}×{want_h} was requested; "
-            f"request a size the device supports (v4l2-ctl --list-formats-ext) or omit it"
-        )
-    fps = cap.get(cv2.CAP_PROP_FPS)
-    wanted = settings.fps
-    if wanted is not None and fps > 0 and abs(fps - wanted) > settings.fps_tolerance * wanted:
-        raise DeviceError(
-            f"camera {name!r} runs at {fps:g} fps, but {wanted:g} fps was requested; "
-            f"request a rate the device supports or omit it"
-        )
+def _sample(image: Image) -> Image:
+    """A cheap fingerprint of a frame for the frozen check (every 8th pixel or byte)."""
+    return image[::8, ::8] if image.ndim >= 2 else image[::8]
 
 
 class _Session:
@@ -144,6 +165,8 @@ class OpenCvCamera:
         self._state = CameraState.STARTING
         self._error = ""
         self._reopen_count = 0
+        self._bad_frames = 0
+        self._controls: CameraControls | None = None
         self._closing = threading.Event()
         self._supervisor: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -208,11 +231,17 @@ class OpenCvCamera:
     def health(self) -> CameraHealth:
         with self._lock:
             frame, state, error = self._newest, self._state, self._error
-            reopens, frames = self._reopen_count, self._seq
+            reopens, frames, bad = self._reopen_count, self._seq, self._bad_frames
         age_ms = None if frame is None else (time.monotonic() - frame.t_s) * 1000.0
         if state == CameraState.OK and age_ms is not None and age_ms > self.settings.stale_after_ms:
             state = CameraState.STALE
-        return CameraHealth(state, age_ms, frames, reopens, error)
+        return CameraHealth(state, age_ms, frames, reopens, error, bad)
+
+    def controls(self) -> CameraControls | None:
+        """What the camera accepted when last opened (format, exposure, white balance, gain);
+        ``None`` before the first open and for files and streams."""
+        with self._lock:
+            return self._controls
 
     def _timeout_message(
         self, after_seq: int, max_age_ms: float | None, timeout_ms: float | None
@@ -311,6 +340,12 @@ class OpenCvCamera:
         if not self.source.is_live:
             fps = cap.get(cv2.CAP_PROP_FPS)
             period_s = 1.0 / fps if fps > 0 else 1.0 / 30.0
+        fmt = delivered_format(cap)
+        size_px = (
+            round(cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
+            round(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+        )
+        self._note_controls(getattr(cap, "controls", None))
         next_s = time.monotonic()
         previous: Image | None = None
         repeats = 0
@@ -325,8 +360,15 @@ class OpenCvCamera:
                 )
                 return
             image = cast(Image, image)
+            try:
+                frame = delivered_frame(
+                    image, fmt, size_px, 0, 0.0, name=f"camera {self.source.text!r}"
+                )
+            except FrameDecodeError as exc:
+                self._bad_frame(str(exc))  # skipped; persistent garbage ends in STALE
+                continue
             session.last_read_s = time.monotonic()
-            sample = image[::8, ::8]
+            sample = _sample(image)
             same = previous is not None and np.array_equal(sample, previous)
             repeats = repeats + 1 if same else 0
             previous = sample.copy()
@@ -344,12 +386,31 @@ class OpenCvCamera:
                 # A repeat carries no news: published, the controller would act on the same
                 # offset again (and a frozen camera's first repeats went out as new frames).
                 continue
-            self._publish(image, session)
+            self._publish(frame, session)
 
-    def _publish(self, image: Image, session: _Session) -> None:
+    def _bad_frame(self, message: str) -> None:
+        with self._lock:
+            self._bad_frames += 1
+            self._error = message
+            first = self._bad_frames == 1
+        if first:
+            log.warning("%s", message)
+
+    def _note_controls(self, controls: object) -> None:
+        if isinstance(controls, CameraControls):
+            with self._lock:
+                self._controls = controls
+            if controls.refused:
+                log.warning("camera %r: %s", self.source.text, controls.summary())
+
+    def _publish(self, delivered: Frame, session: _Session) -> None:
         with self._lock:
             self._seq += 1
-            self._newest = Frame(image, self._seq, time.monotonic())
+            raw = delivered.raw
+            if raw is None:
+                self._newest = Frame(delivered.image, self._seq, time.monotonic())
+            else:
+                self._newest = Frame(None, self._seq, time.monotonic(), raw=raw)
             self._state = CameraState.OK
             self._error = ""
         session.frames += 1

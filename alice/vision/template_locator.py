@@ -20,6 +20,7 @@ import numpy as np
 
 from alice.errors import ConfigError
 from alice.messages import Frame, Target
+from alice.vision.acquisition import grey_for
 from alice.vision.locator import LostHysteresis
 from alice.vision.preprocess import GreyImage, check_divides, check_factor, decimate, preprocess
 from alice.vision.ssd import Minimum, SsdMatcher, SsdMethod, refined_minimum
@@ -77,12 +78,18 @@ class TemplateLocator:
 
     def locate(self, frame: Frame) -> Target:
         k = self._factor
-        h_px, w_px = frame.image.shape[:2]
+        w_px, h_px = frame.size_px
         check_divides(w_px, h_px, k)
         self._check_fits(w_px // k, h_px // k)
-        best = self._search_window(frame.image) if self._window_usable() else None
+        # A decoded frame is converted only under the search window; a camera's raw frame
+        # is decoded once, straight to the grey ÷k image (acquisition's cheapest route).
+        grey = None if frame.raw is None else grey_for(frame, k)
+        best = None
+        if self._window_usable():
+            best = self._search_window(frame.image if grey is None else grey, processed=grey)
         if best is None:
-            best = refined_minimum(self._matcher.surface(preprocess(frame.image, k)))
+            whole = preprocess(frame.image, k) if grey is None else grey
+            best = refined_minimum(self._matcher.surface(whole))
         return self._target(best, w_px // k, h_px // k, frame.seq, frame.t_s)
 
     def locate_processed(self, image: GreyImage, frame_seq: int = 0, t_s: float = 0.0) -> Target:
@@ -112,24 +119,33 @@ class TemplateLocator:
         windowed = self._search_radius_px is not None and self._last is not None
         return windowed and not self._hysteresis.lost
 
-    def _search_window(self, image: np.ndarray) -> Minimum | None:
+    def _search_window(self, image: np.ndarray, processed: GreyImage | None) -> Minimum | None:
         """Best placement within the radius of the last one, or ``None`` to search everywhere.
 
-        Only the frame region under the window is converted and decimated.
+        ``image`` is the full-resolution frame, of which only the region under the window
+        is converted and decimated, or (``processed`` given) the grey ÷k image itself.
         """
         assert self._last is not None and self._search_radius_px is not None
         k, r = self._factor, self._search_radius_px
         tw, th = self.template_size_px
-        max_u = image.shape[1] // k - tw
-        max_v = image.shape[0] // k - th
+        if processed is not None:
+            max_u = processed.shape[1] - tw
+            max_v = processed.shape[0] - th
+        else:
+            max_u = image.shape[1] // k - tw
+            max_v = image.shape[0] // k - th
         u0 = max(0, round(self._last.u_px) - r)
         v0 = max(0, round(self._last.v_px) - r)
         u1 = min(max_u, round(self._last.u_px) + r)
         v1 = min(max_v, round(self._last.v_px) + r)
         if u1 < u0 or v1 < v0:
             return None
-        crop = image[v0 * k : (v1 + th) * k, u0 * k : (u1 + tw) * k]
-        found = refined_minimum(self._matcher.surface(preprocess(np.ascontiguousarray(crop), k)))
+        if processed is not None:
+            window = np.ascontiguousarray(processed[v0 : v1 + th, u0 : u1 + tw])
+        else:
+            crop = image[v0 * k : (v1 + th) * k, u0 * k : (u1 + tw) * k]
+            window = preprocess(np.ascontiguousarray(crop), k)
+        found = refined_minimum(self._matcher.surface(window))
         cu, cv = round(found.u_px), round(found.v_px)
         on_edge = (
             (cu == 0 and u0 > 0)

@@ -103,7 +103,8 @@ def test_looking_past_the_scene_edge_still_gives_a_full_frame() -> None:
 def test_read_uses_the_pose_and_target_callables_and_counts_frames() -> None:
     clock = ManualClock(10.0)
     pose = [0.0, 0.0]
-    cam = SimCamera(lambda: (pose[0], pose[1]), lambda: (40.0, 0.0), SimCameraSettings(), clock)
+    bgr = SimCameraSettings(pixel_format="BGR")  # frames exactly as rendered
+    cam = SimCamera(lambda: (pose[0], pose[1]), lambda: (40.0, 0.0), bgr, clock)
     first = cam.read()
     pose[0] = 40.0
     clock.advance(0.5)

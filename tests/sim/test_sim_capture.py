@@ -21,6 +21,7 @@ from alice.sim.sim_capture import (
     SimCapture,
     sim_capture_opener,
 )
+from alice.vision.acquisition import fourcc_text, grey_for
 from alice.vision.camera import CameraState
 from alice.vision.opencv_camera import OpenCvCamera, OpenCvCameraSettings
 
@@ -57,8 +58,38 @@ def test_capture_reports_the_simulated_format(tmp_path: Path) -> None:
     assert capture.get(cv2.CAP_PROP_FRAME_WIDTH) == 64
     assert capture.get(cv2.CAP_PROP_FRAME_HEIGHT) == 48
     assert capture.get(cv2.CAP_PROP_FPS) == 100.0
+    # MJPG by default, delivered as V4L2 does with CAP_PROP_CONVERT_RGB off: 1×N JPEG bytes.
+    assert capture.get(cv2.CAP_PROP_CONVERT_RGB) == 0.0
+    assert fourcc_text(capture.get(cv2.CAP_PROP_FOURCC)) == "MJPG"
     ok, image = capture.read()
-    assert ok and image.shape == (48, 64, 3)
+    assert ok and image.ndim == 2 and image.shape[0] == 1
+    assert image.tobytes().startswith(b"\xff\xd8")
+    decoded = cv2.imdecode(image, cv2.IMREAD_COLOR)
+    assert decoded.shape == (48, 64, 3)
+
+
+def test_capture_delivers_yuyv_and_bgr_as_configured(tmp_path: Path) -> None:
+    for fmt, shape in (("YUYV", (48, 64, 2)), ("BGR", (48, 64, 3))):
+        settings = SETTINGS.model_copy(update={"pixel_format": fmt})
+        camera = SimCamera(lambda: (0.0, 0.0), lambda: (0.0, 0.0), settings)
+        capture = SimCapture(camera, FaultSwitch(tmp_path / "fault"))
+        ok, image = capture.read()
+        assert ok and image.shape == shape
+        assert capture.get(cv2.CAP_PROP_CONVERT_RGB) == float(fmt == "BGR")
+
+
+async def test_supervised_sim_camera_publishes_the_cameras_jpeg(tmp_path: Path) -> None:
+    """Behind OpenCvCamera the JPEG bytes reach the Frame, and the grey image decodes."""
+    camera, switch = noisy_camera(), FaultSwitch(tmp_path / "fault")
+    supervised = OpenCvCamera(
+        SOURCE_TEXT, OpenCvCameraSettings(), opener=lambda: sim_capture_opener(camera, switch)
+    )
+    async with supervised:
+        frame = await supervised.wait_frame(timeout_ms=5000)
+    assert frame.jpeg is not None and frame.jpeg.startswith(b"\xff\xd8")
+    assert frame.size_px == (64, 48)
+    assert grey_for(frame, 4).shape == (12, 16)
+    assert frame.image.shape == (48, 64, 3)
 
 
 def test_freeze_repeats_the_last_image_until_reopened(tmp_path: Path) -> None:
