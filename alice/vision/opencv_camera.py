@@ -166,6 +166,7 @@ class OpenCvCamera:
         self._error = ""
         self._reopen_count = 0
         self._bad_frames = 0
+        self._bad_message = ""
         self._controls: CameraControls | None = None
         self._closing = threading.Event()
         self._supervisor: threading.Thread | None = None
@@ -389,11 +390,14 @@ class OpenCvCamera:
             self._publish(frame, session)
 
     def _bad_frame(self, message: str) -> None:
+        """Count a skipped buffer; its message is the error until a good frame arrives, and
+        is logged once per distinct message (a flood of bad frames is one log line)."""
         with self._lock:
             self._bad_frames += 1
             self._error = message
-            first = self._bad_frames == 1
-        if first:
+            new = message != self._bad_message
+            self._bad_message = message
+        if new:
             log.warning("%s", message)
 
     def _note_controls(self, controls: object) -> None:
