@@ -39,6 +39,7 @@ from alice.sim.scene import BgrImage, Sprite, background, insulator
 from alice.threads import named_executor
 from alice.vision.acquisition import PixelFormat, delivered_frame
 from alice.vision.camera import CameraHealth, CameraState
+from alice.vision.camera_controls import CameraControls
 
 PoseFn = Callable[[], tuple[float, float]]
 NOISE_MARGIN_PX = 32
@@ -155,6 +156,10 @@ class SimCamera:
         age_ms = None if last is None else (self._clock.now_s() - last.t_s) * 1000.0
         state = CameraState.CLOSED if self._closed else CameraState.OK
         return CameraHealth(state, age_ms, self._seq, 0, "")
+
+    def controls(self) -> CameraControls | None:
+        """The simulation has no exposure or white balance to set."""
+        return None
 
     async def aclose(self) -> None:
         self._closed = True

@@ -7,6 +7,7 @@ from enum import IntEnum
 from typing import Protocol
 
 from alice.messages import Frame
+from alice.vision.camera_controls import CameraControls
 
 
 class CameraState(IntEnum):
@@ -49,5 +50,10 @@ class Camera(Protocol):
         ...
 
     def health(self) -> CameraHealth: ...
+
+    def controls(self) -> CameraControls | None:
+        """What the camera accepted when opened (pixel format, exposure, white balance,
+        gain), or ``None`` when it has no such controls (simulation, files)."""
+        ...
 
     async def aclose(self) -> None: ...

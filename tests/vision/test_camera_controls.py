@@ -208,3 +208,18 @@ def test_opened_capture_delegates() -> None:
     opened = OpenedCapture(fake, PixelFormat.YUYV, None)
     assert opened.get(cv2.CAP_PROP_FRAME_WIDTH) == 640.0
     assert opened.read() == (False, None)
+
+
+async def test_camera_keeps_what_the_device_accepted_for_the_health_record() -> None:
+    settings = OpenCvCameraSettings(fourcc="MJPG", exposure_ms=8.0, backoff_initial_s=0.05)
+    camera = OpenCvCamera(
+        "0", settings, opener=lambda: _configure_live(FakeV4l2(), settings, device=True)
+    )
+    assert camera.controls() is None  # not opened yet
+    async with camera:
+        deadline_s = time.monotonic() + 3.0
+        while camera.controls() is None and time.monotonic() < deadline_s:
+            await asyncio.sleep(0.005)
+        got = camera.controls()
+    assert got is not None and (got.fourcc, got.raw, got.exposure_ms) == ("MJPG", True, 8.0)
+    assert make_camera().controls() is None  # the simulation has none
