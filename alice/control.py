@@ -164,11 +164,19 @@ class Metric:
 
 @dataclass(frozen=True, slots=True)
 class JpegFrame:
-    """An annotated camera frame, already JPEG-encoded by the daemon (never by the API)."""
+    """A camera frame as JPEG, encoded by the daemon or the camera (never by the API).
+
+    ``overlay_drawn`` is false when the camera's own JPEG is forwarded as captured: then the
+    viewer draws ``box_px`` (x, y, width, height in the JPEG's pixels, top-left origin).
+    """
 
     seq: int
     t_s: float
     data: bytes
+    overlay_drawn: bool = True
+    box_px: tuple[float, float, float, float] | None = None
+    target_lost: bool = False
+    label: str = ""
 
 
 class RobotReadout(Protocol):

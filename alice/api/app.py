@@ -46,6 +46,7 @@ from alice.api.models import (
     ApiSettings,
     ControllerChoice,
     ControllerState,
+    FrameOverlay,
     ParamsPatch,
     Problem,
     TemplateAccepted,
@@ -332,6 +333,29 @@ def _view_routes(
     async def view() -> HTMLResponse:
         """A small live page: the annotated stream and the status."""
         return HTMLResponse(page)
+
+    @app.get(
+        "/frame/overlay",
+        responses={404: {"model": Problem, "description": "no frame yet"}},
+        **kw,
+    )
+    async def frame_overlay() -> FrameOverlay:
+        """The target box of the newest streamed frame, for a viewer that draws it itself.
+
+        With ``[telemetry] forward_camera_jpeg`` the stream carries the camera's own JPEG,
+        undrawn (no decode and re-encode on the robot); ``overlay_drawn`` says which it is.
+        """
+        frame = control.latest_jpeg()
+        if frame is None:
+            raise HTTPException(404, "no frame published yet; telemetry frames may be off")
+        box = None if frame.box_px is None else list(frame.box_px)
+        return FrameOverlay(
+            seq=frame.seq,
+            overlay_drawn=frame.overlay_drawn,
+            box_px=box,
+            target_lost=frame.target_lost,
+            label=frame.label,
+        )
 
     @app.get(
         "/stream.mjpg",

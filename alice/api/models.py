@@ -97,6 +97,18 @@ class TemplateAccepted(BaseModel):
     height_px: int
 
 
+class FrameOverlay(BaseModel):
+    """What to draw over the newest streamed frame (``/view`` draws it when the robot did not)."""
+
+    seq: int = Field(description="camera frame sequence number of the newest JPEG")
+    overlay_drawn: bool = Field(description="the box and label are already in the JPEG")
+    box_px: list[float] | None = Field(
+        None, min_length=4, max_length=4, description="target x, y, width, height (JPEG pixels)"
+    )
+    target_lost: bool = False
+    label: str = ""
+
+
 class Ack(BaseModel):
     """An intent was posted; the owning stage carries it out on its next cycle."""
 

@@ -329,10 +329,12 @@ def _frames_panel(view: MonitorView) -> Panel:
     if f is None:
         return Panel("no frame yet", title="Camera frames")
     box = "—" if f.target is None else f"{f.target.width_px:.0f}×{f.target.height_px:.0f} px"
+    quality = "camera JPEG" if f.jpeg_quality is None else f"q{f.jpeg_quality}"
+    encoded = "forwarded" if f.jpeg_quality is None else f"encode {f.encode_ms:.2f} ms"
     rows = [
         ("received", str(view.counts[RecordKind.FRAME])),
-        ("last", f"#{f.seq}  {f.width_px}×{f.height_px} q{f.jpeg_quality}"),
-        ("size", f"{view.frame_bytes / 1024:.1f} KiB  encode {f.encode_ms:.2f} ms"),
+        ("last", f"#{f.seq}  {f.width_px}×{f.height_px} {quality}"),
+        ("size", f"{view.frame_bytes / 1024:.1f} KiB  {encoded}"),
         ("target", ("LOST " if f.target_lost else "") + box),
         ("saved", str(view.frames_saved)),
     ]

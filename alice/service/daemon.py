@@ -151,7 +151,7 @@ class TaskGraph:
         if self.settings.store.load_at_start:
             await self._load_tables()
         first = await self.devices.camera.wait_frame(timeout_ms=5000)
-        h_px, w_px = first.image.shape[:2]
+        w_px, h_px = first.size_px
         self.loop_state.frame_size_px = (w_px, h_px)
         self.bank.set_image_size(*self.target.processed_size(w_px, h_px))
         self.frames.put(first, first.t_s)
@@ -278,14 +278,14 @@ class TaskGraph:
                 self.targets.put(target, frame.t_s)
 
     def _offer_frame(self, frame: Frame, target: Target | None) -> None:
-        h_px, w_px = frame.image.shape[:2]
+        w_px, h_px = frame.size_px  # no decode: the frame may still be the camera's JPEG
         label = self.bank.active
         if target is None:
             annotations = FrameAnnotations(frame.seq, frame.t_s, label=f"{label} (no template)")
         else:
             box = (self.settings.vision.template_w_px, self.settings.vision.template_h_px)
             annotations = FrameAnnotations.from_target(target, (w_px, h_px), box, label)
-        self.telemetry.offer_frame(frame.image, annotations)
+        self.telemetry.offer_frame(frame, annotations)
 
     async def _control(self) -> None:
         seq = 0

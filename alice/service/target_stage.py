@@ -69,7 +69,7 @@ class TargetStage:
         """Cut the template from ``frame`` at ``region`` (default: the centred lock-on box)."""
         if frame is None:
             raise ControlRejectedError("no camera frame yet to lock on to; try again shortly")
-        h_px, w_px = frame.image.shape[:2]
+        w_px, h_px = frame.size_px
         r = (
             Region(region.x_px, region.y_px, region.w_px, region.h_px)
             if region is not None

@@ -40,6 +40,7 @@ from alice.clock import Clock, MonotonicClock
 from alice.config import describe_validation_error
 from alice.control import JpegFrame
 from alice.errors import ConfigError, DeviceError
+from alice.messages import Frame
 from alice.telemetry.frames import (
     EncodedFrame,
     FrameAnnotations,
@@ -84,9 +85,7 @@ class TelemetrySink(Protocol):
 
     def publish_health(self, record: HealthRecord | Mapping[str, Any]) -> bool: ...
 
-    def offer_frame(
-        self, image_bgr: npt.NDArray[np.uint8], annotations: FrameAnnotations
-    ) -> FrameOutcome: ...
+    def offer_frame(self, frame: Frame, annotations: FrameAnnotations) -> FrameOutcome: ...
 
     def stats(self) -> TelemetryStats: ...
 
@@ -186,9 +185,7 @@ class NullTelemetry:
     def publish_health(self, record: HealthRecord | Mapping[str, Any]) -> bool:
         return self._check(HealthRecord, record)
 
-    def offer_frame(
-        self, image_bgr: npt.NDArray[np.uint8], annotations: FrameAnnotations
-    ) -> FrameOutcome:
+    def offer_frame(self, frame: Frame, annotations: FrameAnnotations) -> FrameOutcome:
         self._ledger.add("frames_offered")
         return FrameOutcome.DISABLED
 
@@ -227,7 +224,7 @@ class ZenohTelemetry:
         self._session_error: str | None = None
         self._publishers: dict[RecordKind, Any] = {}
         self._token: Any = None
-        self._worker: LatestOnlyWorker[tuple[npt.NDArray[np.uint8], FrameAnnotations]] | None
+        self._worker: LatestOnlyWorker[tuple[Frame, FrameAnnotations]] | None
         self._worker = None
         self._latest: JpegFrame | None = None
         self._reconnect_task: asyncio.Task[None] | None = None
@@ -380,13 +377,12 @@ class ZenohTelemetry:
 
     # -- frames --------------------------------------------------------------------------
 
-    def offer_frame(
-        self, image_bgr: npt.NDArray[np.uint8], annotations: FrameAnnotations
-    ) -> FrameOutcome:
+    def offer_frame(self, frame: Frame, annotations: FrameAnnotations) -> FrameOutcome:
         """Hand a frame to the encoder thread if it is due and the thread is idle.
 
-        The array is read on that thread after this returns, without a copy: the caller must
-        not write into it afterwards (camera frames are never modified once captured).
+        The frame is read on that thread after this returns, without a copy (frames are
+        immutable once captured). Nothing is decoded here: a camera JPEG is decoded, or
+        forwarded as it is, on the encoder thread.
         """
         self._ledger.add("frames_offered")
         worker = self._worker
@@ -397,29 +393,51 @@ class ZenohTelemetry:
         if not self._gate.is_due():
             self._ledger.add("frames_skipped_rate")
             return FrameOutcome.SKIPPED_RATE
-        if worker.busy or not worker.try_submit((image_bgr, annotations)):
+        if worker.busy or not worker.try_submit((frame, annotations)):
             self._ledger.add("frames_dropped_busy")
             return FrameOutcome.DROPPED_BUSY
         self._gate.admit()
         return FrameOutcome.ACCEPTED
 
-    def _encode_and_send(self, item: tuple[npt.NDArray[np.uint8], FrameAnnotations]) -> None:
-        image, annotations = item
+    def _forwardable(self, frame: Frame) -> bytes | None:
+        """The camera's own JPEG, if it can be sent as it is (same size as asked for)."""
+        if frame.jpeg is None or not self._settings.forward_camera_jpeg:
+            return None
+        width_px = self._settings.jpeg_width_px
+        return frame.jpeg if width_px in (0, frame.size_px[0]) else None
+
+    def _encode_and_send(self, item: tuple[Frame, FrameAnnotations]) -> None:
+        frame, annotations = item
         t0_s = time.perf_counter()
+        forwarded = self._forwardable(frame)
         try:
-            encoded = self._encoder(image, annotations)
+            if forwarded is not None:  # no decode, no draw, no encode: the viewer draws the box
+                w_px, h_px = frame.size_px
+                encoded = EncodedFrame(forwarded, w_px, h_px, annotations.target)
+            else:
+                encoded = self._encoder(frame.image, annotations)
         except Exception as exc:  # any encoder fault stays in the frame path, counted
             self._ledger.fail("frame_errors", f"frame {annotations.seq} not encoded: {exc}")
             return
-        encode_ms = (time.perf_counter() - t0_s) * 1e3
-        self._latest = JpegFrame(annotations.seq, annotations.t_s, encoded.jpeg)
+        encode_ms = (time.perf_counter() - t0_s) * 1e3 if forwarded is None else 0.0
+        box = encoded.target
+        self._latest = JpegFrame(
+            annotations.seq,
+            annotations.t_s,
+            encoded.jpeg,
+            overlay_drawn=forwarded is None,
+            box_px=None if box is None else (box.x_px, box.y_px, box.width_px, box.height_px),
+            target_lost=annotations.target_lost,
+            label=annotations.label,
+        )
         info = FrameInfo(
             seq=annotations.seq,
             t_s=annotations.t_s,
             width_px=encoded.width_px,
             height_px=encoded.height_px,
-            jpeg_quality=self._settings.jpeg_quality,
+            jpeg_quality=None if forwarded is not None else self._settings.jpeg_quality,
             encode_ms=encode_ms,
+            overlay_drawn=forwarded is None,
             target=encoded.target,
             target_lost=annotations.target_lost,
             score=annotations.score,

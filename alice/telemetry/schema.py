@@ -192,8 +192,14 @@ class FrameInfo(TelemetryRecord):
     t_s: float = Field(description="robot monotonic capture time")
     width_px: int = Field(ge=1, description="JPEG width")
     height_px: int = Field(ge=1, description="JPEG height")
-    jpeg_quality: int = Field(ge=1, le=100)
-    encode_ms: float = Field(ge=0.0, description="annotate + resize + encode time")
+    jpeg_quality: int | None = Field(
+        default=None, ge=1, le=100, description="None: the camera's own JPEG, sent as captured"
+    )
+    encode_ms: float = Field(ge=0.0, description="annotate + resize + encode time (0: forwarded)")
+    overlay_drawn: bool = Field(
+        default=True,
+        description="the box and label are drawn into the JPEG; if false the viewer draws `target`",
+    )
     target: TargetBox | None = None
     target_lost: bool = False
     score: float | None = None

@@ -25,6 +25,11 @@ class TelemetrySettings(BaseModel):
     frame_rate_hz: float = Field(default=10.0, ge=0.0, le=60.0, description="0 disables frames")
     jpeg_quality: int = Field(default=80, ge=10, le=100)
     jpeg_width_px: int = Field(default=640, ge=0, le=4096)
+    forward_camera_jpeg: bool = Field(
+        default=True,
+        description="send a camera's own JPEG as captured when it is already jpeg_width_px "
+        "wide (the viewer draws the box); false: decode, draw and re-encode every frame sent",
+    )
     reconnect_min_s: float = Field(default=1.0, gt=0.0, le=60.0)
     reconnect_max_s: float = Field(default=30.0, gt=0.0, le=600.0)
 

@@ -17,6 +17,7 @@ import pytest
 import zenoh
 
 from alice.cli import main
+from alice.messages import Frame
 from alice.monitor.record import Recorder, read_recording
 from alice.telemetry.frames import FrameAnnotations
 from alice.telemetry.publisher import ZenohTelemetry
@@ -86,7 +87,9 @@ class FakeRobotLoop:
             self.states[t_s] = rec
             self.tel.publish_state(rec)
             if step % 2 == 0:
-                self.tel.offer_frame(image, FrameAnnotations(step, t_s, box, label="rf_q"))
+                self.tel.offer_frame(
+                    Frame(image, step, t_s), FrameAnnotations(step, t_s, box, label="rf_q")
+                )
             if step % 12 == 0:
                 camera = ComponentStatus(ok=True, counters={"fps": 25.0})
                 self.tel.publish_health(

@@ -17,6 +17,7 @@ import pytest
 import zenoh
 
 from alice.clock import ManualClock
+from alice.messages import Frame
 from alice.telemetry.frames import EncodedFrame, FrameAnnotations, JpegFrameEncoder
 from alice.telemetry.publisher import FrameOutcome, NullTelemetry, ZenohTelemetry, telemetry_sink
 from alice.telemetry.schema import (
@@ -30,6 +31,7 @@ from alice.telemetry.schema import (
 )
 from alice.telemetry.settings import TelemetrySettings
 from alice.telemetry.zenoh_config import ZenohMode, ZenohSettings, open_session
+from alice.vision.acquisition import PixelFormat, delivered_frame
 
 WAIT_S = 10.0  # upper bound for deliveries on a loaded machine; passing tests take ms
 
@@ -141,7 +143,10 @@ async def test_a_subscriber_receives_every_record_kind_with_the_documented_schem
         assert tel.publish_health({"t_s": 10.0, "ok": True, "components": components})
         image = np.full((480, 640, 3), 128, np.uint8)
         box = TargetBox(x_px=300, y_px=220, width_px=40, height_px=40)
-        assert tel.offer_frame(image, FrameAnnotations(42, 8.5, box)) is FrameOutcome.ACCEPTED
+        assert (
+            tel.offer_frame(Frame(image, 42, 8.5), FrameAnnotations(42, 8.5, box))
+            is FrameOutcome.ACCEPTED
+        )
         await until(lambda: len(got.samples) == 4)
 
     [(_, raw_state, att, enc)] = got.on("alice/r1/state")
@@ -213,19 +218,26 @@ async def test_frames_offered_during_a_slow_encode_are_dropped_not_queued(
         viewer = open_viewer()
         viewer.declare_subscriber("alice/r1/frame", got)
         await connected(tel)
-        assert tel.offer_frame(image, FrameAnnotations(1, 0.0)) is FrameOutcome.ACCEPTED
+        assert (
+            tel.offer_frame(Frame(image, 1, 0.0), FrameAnnotations(1, 0.0)) is FrameOutcome.ACCEPTED
+        )
         assert await asyncio.to_thread(encoder.entered.wait, WAIT_S)
         outcomes = []
         for seq in range(2, 7):  # each one is due by the rate, but the encoder is busy
             clock.advance(0.1)
-            outcomes.append(tel.offer_frame(image, FrameAnnotations(seq, 0.0)))
+            outcomes.append(tel.offer_frame(Frame(image, seq, 0.0), FrameAnnotations(seq, 0.0)))
         assert outcomes == [FrameOutcome.DROPPED_BUSY] * 5
         encoder.release.set()
         await until(lambda: tel.stats().frames_sent == 1)
-        assert tel.offer_frame(image, FrameAnnotations(7, 0.0)) is FrameOutcome.ACCEPTED
+        assert (
+            tel.offer_frame(Frame(image, 7, 0.0), FrameAnnotations(7, 0.0)) is FrameOutcome.ACCEPTED
+        )
         await until(lambda: len(got.samples) == 2)
         # same instant as frame 7: within the rate period, so skipped (not dropped)
-        assert tel.offer_frame(image, FrameAnnotations(8, 0.0)) is FrameOutcome.SKIPPED_RATE
+        assert (
+            tel.offer_frame(Frame(image, 8, 0.0), FrameAnnotations(8, 0.0))
+            is FrameOutcome.SKIPPED_RATE
+        )
         stats = tel.stats()
     seqs = [FrameInfo.model_validate_json(att or b"").seq for _, _, att, _ in got.samples]
     assert seqs == [1, 7]  # 2..6 were dropped, none was sent late
@@ -253,7 +265,7 @@ async def test_a_slow_subscriber_does_not_slow_the_publisher(
         results = []
         for i in range(300):
             results.append(tel.publish_state(state(i)))
-            tel.offer_frame(big, FrameAnnotations(i, float(i)))
+            tel.offer_frame(Frame(big, i, float(i)), FrameAnnotations(i, float(i)))
         elapsed_s = time.perf_counter() - t0_s
         stats = tel.stats()
         await until(lambda: bool(seen))  # the subscriber was really there and receiving
@@ -306,7 +318,7 @@ async def test_invalid_records_are_counted_not_raised(port: int) -> None:
         assert not tel.publish_state({"t_s": "soon", "controller": "q"})
         assert not tel.publish_episode({"episode": -1})
         assert not tel.publish_health({"ok": "perhaps"})
-        bad = tel.offer_frame(np.zeros((4, 4), np.float64), FrameAnnotations(1, 0.0))  # type: ignore[arg-type]
+        bad = tel.offer_frame(Frame(np.zeros((4, 4), np.float64), 1, 0.0), FrameAnnotations(1, 0.0))  # type: ignore[arg-type]
         assert bad is FrameOutcome.ACCEPTED  # taken by the worker, which fails to encode it
         await until(lambda: tel.stats().frame_errors == 1)
         stats = tel.stats()
@@ -368,8 +380,56 @@ async def test_null_sink_has_the_same_surface_and_validates() -> None:
         assert not sink.publish_state(state(1))
         assert not sink.publish_state({"t_s": "x"})
         image = np.zeros((4, 4, 3), np.uint8)
-        assert sink.offer_frame(image, FrameAnnotations(1, 0.0)) is FrameOutcome.DISABLED
+        assert (
+            sink.offer_frame(Frame(image, 1, 0.0), FrameAnnotations(1, 0.0))
+            is FrameOutcome.DISABLED
+        )
         assert sink.latest_jpeg() is None
         stats = sink.stats()
     assert stats.invalid_records == 1 and stats.frames_offered == 1 and not stats.connected
     assert isinstance(telemetry_sink(TelemetrySettings()), ZenohTelemetry)
+
+
+def camera_jpeg_frame(seq: int) -> tuple[Frame, bytes]:
+    """A frame as an MJPG camera delivers it: the camera's own JPEG bytes, undecoded."""
+    image = np.full((480, 640, 3), 90, np.uint8)
+    cv2.rectangle(image, (300, 220), (340, 260), (250, 250, 250), -1)
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    assert ok
+    frame = delivered_frame(buf.reshape(1, -1), PixelFormat.MJPG, (640, 480), seq, 1.0)
+    return frame, buf.tobytes()
+
+
+@pytest.mark.parametrize(
+    ("extra", "forwarded"),
+    [
+        ({}, True),  # the camera's JPEG is already the size asked for: sent as captured
+        ({"jpeg_width_px": 0}, True),  # 0 keeps the camera's size
+        ({"jpeg_width_px": 320}, False),  # a smaller view needs a re-encode
+        ({"forward_camera_jpeg": False}, False),  # drawn into the picture, as before
+    ],
+)
+async def test_a_camera_jpeg_is_forwarded_unless_it_must_change(
+    port: int, open_viewer: Callable[[], Any], extra: dict[str, Any], forwarded: bool
+) -> None:
+    got = Received()
+    frame, camera_bytes = camera_jpeg_frame(3)
+    box = TargetBox(x_px=300, y_px=220, width_px=40, height_px=40)
+    async with ZenohTelemetry(robot_settings(port, **extra)) as tel:
+        viewer = open_viewer()
+        viewer.declare_subscriber("alice/r1/frame", got)
+        await connected(tel)
+        assert tel.offer_frame(frame, FrameAnnotations(3, 1.0, box)) is FrameOutcome.ACCEPTED
+        await until(lambda: len(got.samples) == 1)
+        latest = tel.latest_jpeg()
+    [(_, jpeg, raw_info, _)] = got.samples
+    info = FrameInfo.model_validate_json(raw_info or b"")
+    assert latest is not None and latest.data == jpeg and latest.overlay_drawn is not forwarded
+    assert (jpeg == camera_bytes) is forwarded
+    assert info.overlay_drawn is not forwarded
+    if forwarded:
+        assert (info.jpeg_quality, info.encode_ms, info.target) == (None, 0.0, box)
+        assert latest.box_px == (300.0, 220.0, 40.0, 40.0)
+    else:
+        assert info.jpeg_quality == 80
+        assert info.width_px == extra.get("jpeg_width_px", 640)
