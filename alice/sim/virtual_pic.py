@@ -1,11 +1,13 @@
 """``VirtualPic``: the simulated PIC behind a real pseudo-terminal.
 
 It runs ``PicModel`` in its own thread (``select`` on the pty master until the next refresh,
-watchdog deadline or delayed reply is due), so the host opens the pty like a real serial
-port — by the stable symlink path this class keeps pointing at the current pty. Fault
-injection: drop, corrupt or delay replies, corrupt received bytes, reset the PIC mid-run,
-and unplug (close the pty, remove the symlink, and after a while open a new pty behind the
-same symlink so the host can reconnect). Every public method is thread-safe.
+watchdog deadline, delayed reply or adapter packet is due), so the host opens the pty like a
+real serial port — by the stable symlink path this class keeps pointing at the current pty.
+Between the PIC and the pty sits the USB-serial adapter (``AdapterLatency``: an FTDI chip's
+latency timer and 62-byte packets; off by default). Fault injection: drop, corrupt or delay
+replies, corrupt received bytes, reset the PIC mid-run, and unplug (close the pty, remove
+the symlink, and after a while open a new pty behind the same symlink so the host can
+reconnect). Every public method is thread-safe.
 """
 
 from __future__ import annotations
@@ -24,12 +26,32 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from pydantic import BaseModel, ConfigDict, Field
+
 from alice.errors import DeviceError
 from alice.servo.protocol import Pulses
+from alice.sim.virtual_pic_adapter import FTDI_PACKET_BYTES, AdapterLatency, AdapterStats
 from alice.sim.virtual_pic_model import PicModel, PicSnapshot
 from alice.threads import name_os_thread
 
 MAX_SLEEP_S = 0.050
+
+
+class VirtualPicSettings(BaseModel):
+    """How the simulated PIC, its servos and its USB-serial adapter behave."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    servo_speed_us_per_s: float = Field(default=6000.0, gt=0.0, description="physical servo")
+    adapter_latency_ms: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=255.0,
+        description="USB-serial adapter latency timer (FTDI default 16; 0 = bytes pass at once)",
+    )
+    adapter_packet_bytes: int = Field(
+        default=FTDI_PACKET_BYTES, ge=1, le=4096, description="a full packet goes out at once"
+    )
 
 
 @dataclass(slots=True)
@@ -58,6 +80,8 @@ class VirtualPic:
         servo_speed_us_per_s: float = 6000.0,
         faults: FaultSwitches | None = None,
         seed: int | None = None,
+        adapter_latency_ms: float = 0.0,
+        adapter_packet_bytes: int = FTDI_PACKET_BYTES,
     ) -> None:
         self._tmpdir: str | None = None
         if link_path is None:
@@ -68,6 +92,8 @@ class VirtualPic:
         self._rng = random.Random(seed)
         self._lock = threading.Lock()
         self._model = PicModel(time.monotonic(), servo_speed_us_per_s)
+        self._adapter_config = (adapter_latency_ms, adapter_packet_bytes)
+        self._adapter = AdapterLatency(adapter_latency_ms, adapter_packet_bytes, time.monotonic())
         self._commands: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._wake_r, self._wake_w = os.pipe()
         self._pty: _Pty | None = None
@@ -76,6 +102,22 @@ class VirtualPic:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.tx_dropped = 0
+
+    @classmethod
+    def from_settings(
+        cls,
+        settings: VirtualPicSettings,
+        link_path: str | Path | None = None,
+        *,
+        seed: int | None = None,
+    ) -> VirtualPic:
+        return cls(
+            link_path,
+            servo_speed_us_per_s=settings.servo_speed_us_per_s,
+            seed=seed,
+            adapter_latency_ms=settings.adapter_latency_ms,
+            adapter_packet_bytes=settings.adapter_packet_bytes,
+        )
 
     # --- lifecycle ------------------------------------------------------------------
     def start(self) -> str:
@@ -113,9 +155,16 @@ class VirtualPic:
 
     # --- what the simulation reads -------------------------------------------------------
     def positions_us(self) -> tuple[float, ...]:
-        """Physical servo positions (pulse µs) in channel order: pan, tilt, grips, drive."""
+        """Physical servo positions (pulse µs) in channel order: pan, tilt, grips, drive —
+        where the simulated servos are (they follow the PIC's output pulses at the servo's
+        speed), not what STATUS reports (the pulses the PIC drives)."""
         with self._lock:
-            return tuple(ch.position_us for ch in self._model.channels)
+            return tuple(self._model.servo_positions_us)
+
+    def adapter_stats(self) -> AdapterStats:
+        """What the USB-serial adapter model did (a copy)."""
+        stats = self._adapter.stats
+        return AdapterStats(stats.packets, stats.full_packets, stats.bytes_out, stats.max_hold_s)
 
     def snapshot(self) -> PicSnapshot:
         with self._lock:
@@ -181,6 +230,8 @@ class VirtualPic:
                 with contextlib.suppress(OSError):
                     os.close(fd)
         self._delayed.clear()
+        latency_ms, packet_bytes = self._adapter_config  # unplugged: the adapter's bytes are lost
+        self._adapter = AdapterLatency(latency_ms, packet_bytes, time.monotonic())
 
     # --- the PIC thread -------------------------------------------------------------------
     def _corrupt(self, data: bytes) -> bytes:
@@ -201,14 +252,21 @@ class VirtualPic:
             if delay_s > 0:
                 self._delayed.append((now_s + delay_s, frame))
             else:
-                self._write(frame)
+                self._write(frame, now_s)
 
-    def _write(self, frame: bytes) -> None:
+    def _write(self, frame: bytes, now_s: float) -> None:
+        """The frame leaves the PIC's UART; the adapter passes it on when it is due."""
+        if self._pty is None:
+            return
+        for packet in self._adapter.push(self._corrupt(frame), now_s):
+            self._write_packet(packet)
+
+    def _write_packet(self, packet: bytes) -> None:
         current = self._pty
         if current is None:
             return
         try:
-            os.write(current.master, self._corrupt(frame))
+            os.write(current.master, packet)
         except (BlockingIOError, OSError):
             self.tx_dropped += 1
 
@@ -231,13 +289,18 @@ class VirtualPic:
         due = [frame for at_s, frame in self._delayed if at_s <= now_s]
         self._delayed = [(at_s, frame) for at_s, frame in self._delayed if at_s > now_s]
         for frame in due:
-            self._write(frame)
+            self._write(frame, now_s)
+        for packet in self._adapter.poll(now_s):
+            self._write_packet(packet)
 
     def _timeout_s(self) -> float:
         """Sleep until the next thing due: a refresh, the watchdog, a delayed reply, a replug."""
         with self._lock:
             due_s = self._model.next_event_s()
         due_s = min([due_s] + [at_s for at_s, _ in self._delayed])
+        adapter_due_s = self._adapter.next_due_s()
+        if adapter_due_s is not None:
+            due_s = min(due_s, adapter_due_s)
         if self._replug_at_s is not None:
             due_s = min(due_s, self._replug_at_s)
         return min(max(due_s - time.monotonic(), 0.0), MAX_SLEEP_S)
@@ -251,12 +314,11 @@ class VirtualPic:
             now_s = time.monotonic()
             if self._wake_r in readable:
                 os.read(self._wake_r, 4096)
-            out: list[bytes] = []
+            with self._lock:  # the clock first: a frame that arrives late cannot save a trip
+                out = self._model.advance(now_s)
             if current is not None and current.master in readable:
                 data = self._corrupt(self._read(current))
                 with self._lock:
                     out += self._model.receive(data, now_s)
-            with self._lock:
-                out += self._model.advance(now_s)
             self._send(out, now_s)
             self._poll(now_s)

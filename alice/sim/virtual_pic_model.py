@@ -1,18 +1,23 @@
 """The PIC's behaviour (firmware_proto/SPEC.md §5) as a sans-IO state machine.
 
-Bytes and the time in, reply bytes out: servo outputs that slew toward their targets once
-per 20 ms refresh, a physical servo position that follows the output at the servo's
-speed, the watchdog that parks and latches a fault, and the receive counters the STATUS
-reports. ``VirtualPic`` runs it behind a pseudo-terminal; tests can drive it directly.
+Bytes and the time in, reply bytes out: output pulses that slew toward their targets once
+per 20 ms refresh, the watchdog that parks and latches a fault, and the receive counters
+the STATUS reports. It is the same algorithm as ``firmware_proto/c/alice_pic.c`` (integer
+microseconds throughout), and both pass the scenarios of ``vectors/pic_scenarios.json``.
+
+Beside the PIC it simulates the hobby servos it drives (``servo_positions_us``): each one
+follows its output pulse at ``servo_speed_us_per_s``. The PIC never reads them — STATUS
+reports the pulse it drives — except once at boot, as the measured position (§5). The
+simulated camera looks through them. ``VirtualPic`` runs this behind a pseudo-terminal.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from alice.servo.codec import FrameDecoder, Malformed, encode, parse
-from alice.servo.limits import slew_limit
 from alice.servo.protocol import (
     CHANNEL_COUNT,
     HARDWARE_MAX_PULSE_US,
@@ -40,28 +45,43 @@ from alice.servo.protocol import (
     WatchdogState,
 )
 
-REFRESH_S = 0.020
+REFRESH_US = 20_000
+REFRESH_S = REFRESH_US / 1e6
 DEFAULT_WATCHDOG_MS = 250
-_MAX_CATCH_UP_REFRESHES = 50
+FIRST_POWER_UP_US = 1500  # where the servos are at first power-up: the default park
+WATCHDOG_WAKE_US = 100  # next_event_s() wakes this long after the timeout (never early)
+MAX_CATCH_UP_REFRESHES = 50  # a caller that was away longer restarts the refresh grid
+HOST_TYPES = frozenset(t for t in MsgType if t < 0x80)
+
+
+def to_us(now_s: float) -> int:
+    """The PIC's clock: integer microseconds (the C reference takes the same numbers)."""
+    return round(now_s * 1_000_000)
+
+
+def _step(current: int, target: int, max_step: int) -> int:
+    return current + max(-max_step, min(max_step, target - current))
 
 
 @dataclass(slots=True)
 class ChannelState:
+    """One channel as the PIC holds it: limits, target and the output pulse it drives."""
+
     min_pulse_us: int = 1000
     max_pulse_us: int = 2000
     park_pulse_us: int = 1500
     max_slew_us: int = 10
-    target_us: float = 1500.0
-    output_us: float = 1500.0
-    position_us: float = 1500.0
+    target_us: int = FIRST_POWER_UP_US
+    output_us: int = FIRST_POWER_UP_US
 
 
 @dataclass(frozen=True, slots=True)
 class PicSnapshot:
     """A consistent copy of what the PIC is doing (for tests, telemetry, the sim camera)."""
 
-    positions_us: tuple[float, ...]
-    targets_us: tuple[float, ...]
+    positions_us: tuple[float, ...]  # the simulated servos' physical positions
+    outputs_us: tuple[int, ...]  # the pulses the PIC drives (what STATUS reports)
+    targets_us: tuple[int, ...]
     fault: FaultCode
     watchdog: WatchdogState
     watchdog_ms: int
@@ -74,31 +94,36 @@ class PicSnapshot:
 
 
 class PicModel:
-    """One PIC: call ``receive`` with line bytes and ``advance`` with the time."""
+    """One PIC and its servos: call ``receive`` with line bytes and ``advance`` with the time."""
 
     def __init__(self, now_s: float, servo_speed_us_per_s: float = 6000.0) -> None:
         self.servo_speed_us_per_s = servo_speed_us_per_s
-        self.channels = [ChannelState() for _ in range(CHANNEL_COUNT)]
+        self.servo_positions_us = [float(FIRST_POWER_UP_US)] * CHANNEL_COUNT
         self.applied_targets: deque[Pulses] = deque(maxlen=10_000)
         self.frames_applied = 0
         self.resets = -1
-        self.reset(now_s, keep_positions=False)
+        self.boot(now_s, (FIRST_POWER_UP_US,) * CHANNEL_COUNT)
 
-    def reset(self, now_s: float, keep_positions: bool = True) -> list[bytes]:
-        """Reboot: default limits and watchdog, fault RESET latched. The firmware reads
-        each servo's position feedback and starts its output there (no jump); at first
-        power-up (``keep_positions=False``) everything starts at park."""
-        positions = [ch.position_us for ch in self.channels]
+    def reset(self, now_s: float) -> list[bytes]:
+        """Reboot mid-run: the PIC measures where each servo is and starts there."""
+        return self.boot(now_s, [round(p) for p in self.servo_positions_us])
+
+    def boot(self, now_s: float, measured_us: Sequence[int]) -> list[bytes]:
+        """SPEC §5 boot: RAM cleared (counters 0, FAULT SEQ 0), default limits and watchdog,
+        fault RESET latched, and every target and output at the measured position clamped
+        to the hardware range only (the boot hold: a reboot never moves a servo, even one
+        outside the default limits). Returns the FAULT(RESET) frame the PIC sends."""
         self.channels = [ChannelState() for _ in range(CHANNEL_COUNT)]
-        if keep_positions:
-            for ch, position in zip(self.channels, positions, strict=True):
-                ch.position_us = ch.output_us = ch.target_us = position
+        for ch, measured in zip(self.channels, measured_us, strict=True):
+            held = min(max(int(measured), HARDWARE_MIN_PULSE_US), HARDWARE_MAX_PULSE_US)
+            ch.target_us = ch.output_us = held
+        now_us = to_us(now_s)
         self.decoder = FrameDecoder()
         self.watchdog_ms = DEFAULT_WATCHDOG_MS
         self.watchdog = WatchdogState.DISARMED
         self.fault = FaultCode.RESET
-        self.last_valid_rx_s = now_s
-        self.next_refresh_s = now_s + REFRESH_S
+        self.last_valid_rx_us = now_us
+        self.next_refresh_us = now_us + REFRESH_US
         self.last_seq: int | None = None
         self.seq_gaps = 0
         self.own_seq = 0
@@ -107,69 +132,86 @@ class PicModel:
 
     # --- time -------------------------------------------------------------------------
     def advance(self, now_s: float) -> list[bytes]:
-        """Run the refreshes due by ``now_s`` and the watchdog; returns frames to send."""
+        """Run the PIC's clock to ``now_s``, in time order: every 20 ms refresh due at or
+        before ``now_s``, each after the watchdog check at its instant, then the watchdog
+        check at ``now_s`` (a late caller sees what a PIC ticking every µs would have done).
+        Returns the frames to send."""
+        now_us = to_us(now_s)
         out: list[bytes] = []
-        if (
-            self.watchdog == WatchdogState.ARMED
-            and now_s - self.last_valid_rx_s > self.watchdog_ms / 1e3
-        ):
-            self._trip()
-            out.append(self._unsolicited(FaultReport(FaultCode.WATCHDOG, NO_DETAIL)))
         done = 0
-        while self.next_refresh_s <= now_s:
-            if done == _MAX_CATCH_UP_REFRESHES:
-                self.next_refresh_s = now_s + REFRESH_S
+        while self.next_refresh_us <= now_us:
+            if done == MAX_CATCH_UP_REFRESHES:
+                self.next_refresh_us = now_us + REFRESH_US
                 break
+            out += self._check_watchdog(self.next_refresh_us)
             self._refresh()
-            self.next_refresh_s += REFRESH_S
+            self.next_refresh_us += REFRESH_US
             done += 1
+        out += self._check_watchdog(now_us)
         return out
+
+    def _check_watchdog(self, now_us: int) -> list[bytes]:
+        if (
+            self.watchdog != WatchdogState.ARMED
+            or now_us - self.last_valid_rx_us <= self.watchdog_ms * 1000
+        ):
+            return []
+        self._trip()
+        return [self._unsolicited(FaultReport(FaultCode.WATCHDOG, NO_DETAIL))]
 
     def next_event_s(self) -> float:
         """When ``advance`` next has something to do (a refresh or the watchdog)."""
-        due_s = self.next_refresh_s
+        due_us = self.next_refresh_us
         if self.watchdog == WatchdogState.ARMED:
-            due_s = min(due_s, self.last_valid_rx_s + self.watchdog_ms / 1e3 + 1e-4)
-        return due_s
+            timeout_us = self.last_valid_rx_us + self.watchdog_ms * 1000 + WATCHDOG_WAKE_US
+            due_us = min(due_us, timeout_us)
+        return due_us / 1e6
 
     def _refresh(self) -> None:
         servo_step_us = self.servo_speed_us_per_s * REFRESH_S
-        for ch in self.channels:
-            stepped_us = slew_limit(ch.output_us, ch.target_us, ch.max_slew_us)
-            ch.output_us = min(max(stepped_us, ch.min_pulse_us), ch.max_pulse_us)
-            ch.position_us = slew_limit(ch.position_us, ch.output_us, servo_step_us)
+        for index, ch in enumerate(self.channels):
+            ch.output_us = _step(ch.output_us, ch.target_us, ch.max_slew_us)
+            position = self.servo_positions_us[index]
+            delta = max(-servo_step_us, min(servo_step_us, ch.output_us - position))
+            self.servo_positions_us[index] = position + delta
 
     def _trip(self) -> None:
         for ch in self.channels:
-            ch.target_us = float(ch.park_pulse_us)
+            ch.target_us = ch.park_pulse_us
         self.fault = FaultCode.WATCHDOG
         self.watchdog = WatchdogState.TRIPPED
 
     # --- bytes --------------------------------------------------------------------------
     def receive(self, data: bytes, now_s: float) -> list[bytes]:
         """Decode received bytes, act on every valid frame, return the replies."""
+        now_us = to_us(now_s)
         out: list[bytes] = []
         for frame in self.decoder.feed(data):
-            self.last_valid_rx_s = now_s
+            self.last_valid_rx_us = now_us
             if self.watchdog == WatchdogState.DISARMED:
                 self.watchdog = WatchdogState.ARMED
             if self.last_seq is not None:
-                self.seq_gaps = (self.seq_gaps + ((frame.seq - self.last_seq - 1) & 0xFF)) & 0xFFFF
+                lost = (frame.seq - self.last_seq - 1) & 0xFF
+                if lost != 0xFF:  # 255 is a repeated SEQ: a duplicate, nothing lost
+                    self.seq_gaps = (self.seq_gaps + lost) & 0xFFFF
             self.last_seq = frame.seq
-            message = parse(frame)
-            if isinstance(message, Malformed):
-                reply: Message | None = Nack(frame.type_code, message.error, NO_DETAIL)
-            elif message.TYPE >= 0x80:
+            reply: Message | None
+            if frame.type_code not in HOST_TYPES:
                 reply = Nack(frame.type_code, NackCode.UNKNOWN_TYPE, NO_DETAIL)
             else:
-                reply = self._handle(message)
+                message = parse(frame)
+                if isinstance(message, Malformed):
+                    reply = Nack(frame.type_code, message.error, NO_DETAIL)
+                else:
+                    reply = self._handle(message)
             if reply is not None:
                 out.append(encode(reply, frame.seq))
         return out
 
     def _unsolicited(self, message: Message) -> bytes:
+        frame = encode(message, self.own_seq)
         self.own_seq = (self.own_seq + 1) & 0xFF
-        return encode(message, self.own_seq)
+        return frame
 
     def _handle(self, message: Message) -> Message | None:
         if isinstance(message, SetTargets):
@@ -187,7 +229,7 @@ class PicModel:
         if isinstance(message, ClearFault):
             self.fault = FaultCode.NONE
             self.watchdog = WatchdogState.ARMED
-            for ch in self.channels:
+            for ch in self.channels:  # any ramp (park, watchdog) stops where it is
                 ch.target_us = ch.output_us
             return Ack(MsgType.CLEAR_FAULT)
         if isinstance(message, SetWatchdog):
@@ -198,19 +240,19 @@ class PicModel:
         return Nack(message.TYPE, NackCode.UNKNOWN_TYPE, NO_DETAIL)
 
     def _set_targets(self, pulse_us: Pulses) -> Message | None:
-        if self.fault != FaultCode.NONE:
+        if self.fault != FaultCode.NONE:  # checked before the values: nothing is looked at
             return Nack(MsgType.SET_TARGETS, NackCode.FAULT_LATCHED, NO_DETAIL)
         for index, (ch, pulse) in enumerate(zip(self.channels, pulse_us, strict=True)):
             if not ch.min_pulse_us <= pulse <= ch.max_pulse_us:
                 return Nack(MsgType.SET_TARGETS, NackCode.OUT_OF_RANGE, index)
         for ch, pulse in zip(self.channels, pulse_us, strict=True):
-            ch.target_us = float(pulse)
+            ch.target_us = pulse
         self.applied_targets.append(pulse_us)
         self.frames_applied += 1
         return None
 
     def _set_limits(self, m: SetLimits) -> Message:
-        if m.channel >= CHANNEL_COUNT:
+        if m.channel >= CHANNEL_COUNT:  # checked before the values; detail = channel byte
             return Nack(MsgType.SET_LIMITS, NackCode.BAD_CHANNEL, m.channel)
         valid = (
             HARDWARE_MIN_PULSE_US <= m.min_pulse_us < m.max_pulse_us <= HARDWARE_MAX_PULSE_US
@@ -231,16 +273,16 @@ class PicModel:
             return Nack(MsgType.PARK, NackCode.BAD_VALUE, NO_DETAIL)
         for ch in self.channels:
             if mode == ParkMode.PARK:
-                ch.target_us = float(ch.park_pulse_us)
-            else:
-                ch.target_us = (ch.min_pulse_us + ch.max_pulse_us) / 2.0
+                ch.target_us = ch.park_pulse_us
+            else:  # an odd sum rounds down, as the firmware's integer division does
+                ch.target_us = (ch.min_pulse_us + ch.max_pulse_us) // 2
         return Ack(MsgType.PARK)
 
     def status(self, host_cycle: int) -> Status:
-        a, b, c, d, e = (round(ch.position_us) for ch in self.channels)
+        a, b, c, d, e = (ch.output_us for ch in self.channels)
         moving = 0
         for index, ch in enumerate(self.channels):
-            if abs(ch.position_us - ch.target_us) >= 0.5:
+            if ch.output_us != ch.target_us:
                 moving |= 1 << index
         counters = self.decoder.counters
         return Status(
@@ -257,7 +299,8 @@ class PicModel:
     def snapshot(self) -> PicSnapshot:
         counters = self.decoder.counters
         return PicSnapshot(
-            positions_us=tuple(ch.position_us for ch in self.channels),
+            positions_us=tuple(self.servo_positions_us),
+            outputs_us=tuple(ch.output_us for ch in self.channels),
             targets_us=tuple(ch.target_us for ch in self.channels),
             fault=self.fault,
             watchdog=self.watchdog,

@@ -3,6 +3,7 @@
 #include <stdio.h>
 #include <string.h>
 
+#include "alice_pic.h"
 #include "alice_proto.h"
 #include "json_min.h"
 
@@ -14,6 +15,7 @@
 static char text[MAX_TEXT];
 static json_node pool[MAX_NODES];
 static int failures;
+static int scenarios_run;
 
 static void fail(const char *vector, const char *what)
 {
@@ -176,6 +178,64 @@ static void run_vector(int v)
     }
 }
 
+static void copy_name(int node, char *buf, size_t cap)
+{
+    size_t n = (node >= 0 && pool[node].kind == JSON_STRING) ? pool[node].len : 0;
+    if (n >= cap) n = cap - 1;
+    if (n > 0) memcpy(buf, pool[node].str, n);
+    buf[n] = '\0';
+}
+
+/* One PIC behaviour scenario (SPEC.md section 5, vectors/pic_scenarios.json): a boot step,
+ * or a tick at t_us followed by the rx bytes fed one at a time; every byte the PIC sends
+ * in the step must equal tx. */
+static void run_scenario(int s)
+{
+    static alice_pic_t pic;
+    static uint8_t rx[MAX_BYTES], want[MAX_BYTES], got[MAX_BYTES];
+    static char name[128], what[256];
+    int step, booted = 0;
+    copy_name(json_get(pool, s, "name"), name, sizeof(name));
+    for (step = pool[json_get(pool, s, "steps")].first_child; step >= 0; step = pool[step].next) {
+        uint32_t t_us = (uint32_t)num(step, "t_us");
+        int boot = json_get(pool, step, "boot_measured_us");
+        int n_rx = from_hex(&pool[json_get(pool, step, "rx")], rx, MAX_BYTES);
+        int n_want = from_hex(&pool[json_get(pool, step, "tx")], want, MAX_BYTES);
+        size_t n_got;
+        int i;
+        if (n_rx < 0 || n_want < 0) {
+            fail(name, "bad hex in a step");
+            return;
+        }
+        if (boot >= 0) {
+            uint16_t measured[ALICE_CHANNELS];
+            int k = pool[boot].first_child;
+            for (i = 0; i < (int)ALICE_CHANNELS && k >= 0; ++i, k = pool[k].next) {
+                measured[i] = (uint16_t)pool[k].number;
+            }
+            if (i != (int)ALICE_CHANNELS || k >= 0) {
+                fail(name, "boot_measured_us needs 5 values");
+                return;
+            }
+            alice_pic_boot(&pic, t_us, measured);
+            booted = 1;
+        } else if (!booted) {
+            fail(name, "a scenario starts with a boot");
+            return;
+        } else {
+            alice_pic_tick(&pic, t_us);
+            alice_pic_receive(&pic, t_us, rx, (size_t)n_rx);
+        }
+        n_got = alice_pic_take_tx(&pic, got, MAX_BYTES);
+        if (n_got != (size_t)n_want || memcmp(got, want, n_got) != 0 || pic.tx_overflows) {
+            snprintf(what, sizeof(what), "step at t_us=%lu: sent bytes differ", (unsigned long)t_us);
+            fail(name, what);
+            return;
+        }
+    }
+    scenarios_run++;
+}
+
 static int run_file(const char *path)
 {
     const char *err = NULL;
@@ -194,6 +254,15 @@ static int run_file(const char *path)
     if (root < 0) {
         printf("FAIL %s: not JSON (%s)\n", path, err);
         failures++;
+        return 0;
+    }
+    if (json_get(pool, root, "scenarios") >= 0) {
+        int before = scenarios_run;
+        for (v = pool[json_get(pool, root, "scenarios")].first_child; v >= 0; v = pool[v].next) {
+            run_scenario(v);
+            count++;
+        }
+        printf("%s: %d scenarios (%d passed)\n", path, count, scenarios_run - before);
         return 0;
     }
     for (v = pool[json_get(pool, root, "vectors")].first_child; v >= 0; v = pool[v].next) {
@@ -270,6 +339,6 @@ int main(int argc, char **argv)
     if (alice_crc16((const uint8_t *)"123456789", 9) != 0x29B1u) fail("crc", "check value");
     stream_self_test(20000);
     for (i = 1; i < argc; ++i) total += run_file(argv[i]);
-    printf("%d vectors, %d failures\n", total, failures);
-    return (total > 0 && failures == 0) ? 0 : 1;
+    printf("%d vectors, %d scenarios, %d failures\n", total, scenarios_run, failures);
+    return (total > 0 && scenarios_run > 0 && failures == 0) ? 0 : 1;
 }

@@ -296,8 +296,13 @@ def write(name: str, direction: str, vectors: list[dict[str, Any]]) -> None:
 
 
 if __name__ == "__main__":
+    from pic_scenarios import scenario_vectors  # SPEC.md §5 behaviour, worked out by hand
+
     assert crc16(b"123456789") == 0x29B1
     write("host_to_pic.json", "host_to_pic", host_vectors())
     write("pic_to_host.json", "pic_to_host", pic_vectors())
     write("errors.json", "either", error_vectors())
+    doc = {"spec": "firmware_proto/SPEC.md", "protocol_version": 1,
+           "scenarios": scenario_vectors()}
+    (HERE / "pic_scenarios.json").write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     print("wrote", ", ".join(p.name for p in sorted(HERE.glob("*.json"))))

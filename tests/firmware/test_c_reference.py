@@ -1,8 +1,10 @@
-"""The C reference implementation (firmware_proto/c) must pass every golden vector: this
-runs its ``make test`` (built with ``cc``) so the C test is part of ``make test`` and CI."""
+"""The C reference implementation (firmware_proto/c) must pass every golden vector and every
+PIC behaviour scenario: this runs its ``make test`` (built with ``cc``) so the C test is part
+of ``make test`` and CI."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 from pathlib import Path
@@ -23,4 +25,7 @@ def test_c_reference_passes_every_golden_vector(tmp_path: Path) -> None:
     output = result.stdout + result.stderr
     assert result.returncode == 0, output
     expected = sum(p.read_text(encoding="utf-8").count('"hex"') for p in VECTOR_DIR.glob("*.json"))
-    assert f"{expected} vectors, 0 failures" in output, output
+    doc = json.loads((VECTOR_DIR / "pic_scenarios.json").read_text(encoding="utf-8"))
+    scenarios = len(doc["scenarios"])
+    assert scenarios > 0
+    assert f"{expected} vectors, {scenarios} scenarios, 0 failures" in output, output

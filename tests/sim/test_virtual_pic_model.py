@@ -113,12 +113,80 @@ def test_outputs_slew_per_refresh_and_servo_lags_at_its_speed() -> None:
     host.send(SetTargets((1700, 1500, 1500, 1500, 1500)), 0.0)
     host.advance(0.0201)
     ch = host.model.channels[0]
-    assert (ch.output_us, ch.position_us) == (1550.0, 1520.0)
+    assert (ch.output_us, host.model.servo_positions_us[0]) == (1550, 1520.0)
     host.advance(0.0801)  # three more refreshes
-    assert (ch.output_us, ch.position_us) == (1700.0, 1580.0)
+    assert (ch.output_us, host.model.servo_positions_us[0]) == (1700, 1580.0)
     status = host.one(Heartbeat(77), 0.09)
     assert isinstance(status, Status)
-    assert status.host_cycle == 77 and status.pulse_us[0] == 1580 and status.moving == 0b1
+    # STATUS reports the pulse the PIC drives, which it knows; not the servo, which it does not
+    assert status.host_cycle == 77 and status.pulse_us[0] == 1700 and status.moving == 0
+    assert host.model.snapshot().positions_us[0] == 1580.0  # the simulated camera's view
+
+
+def _status(host: Host, cycle: int, now_s: float) -> Status:
+    status = host.one(Heartbeat(cycle), now_s)
+    assert isinstance(status, Status)
+    return status
+
+
+def test_a_new_limit_clamps_the_output_in_the_next_status() -> None:
+    host = _ready()
+    host.one(SetLimits(0, 500, 2500, 1500, 2000))
+    host.one(SetLimits(1, 500, 2500, 1500, 2000))
+    host.send(SetTargets((2000, 1100, 1500, 1500, 1500)), 0.0)
+    host.advance(0.0201)
+    assert _status(host, 1, 0.021).pulse_us[:2] == (2000, 1100)
+    assert host.model.servo_positions_us[:2] == [2000.0, 1100.0]
+    host.model.servo_speed_us_per_s = 1000.0  # from now a slow servo: 20 µs per cycle
+    assert host.one(SetLimits(0, 1000, 1800, 1500, 10), 0.022) == Ack(MsgType.SET_LIMITS)
+    assert host.one(SetLimits(1, 1200, 2000, 1500, 10), 0.022) == Ack(MsgType.SET_LIMITS)
+    status = _status(host, 2, 0.023)  # no refresh in between: the clamp is immediate
+    assert status.pulse_us[:2] == (1800, 1200) and status.moving == 0
+    assert host.model.snapshot().targets_us[:2] == (1800, 1200)
+    host.advance(0.0401)  # the servos themselves walk at their own speed into range
+    assert host.model.servo_positions_us[:2] == [1980.0, 1120.0]
+    assert _status(host, 3, 0.041).pulse_us[:2] == (1800, 1200)
+
+
+def test_the_park_ramp_moves_max_slew_per_cycle_not_at_the_servo_speed() -> None:
+    host = _ready(speed=500.0)  # 10 µs per refresh: a ramp at this speed would take 100 cycles
+    host.one(SetLimits(0, 500, 2500, 1000, 2000))
+    host.send(SetTargets((2000, 1500, 1500, 1500, 1500)), 0.0)
+    host.advance(0.0201)
+    host.one(SetLimits(0, 500, 2500, 1000, 120))  # park 1000, 120 µs per cycle
+    trip_s = 0.0 + 0.250 + 1e-6  # the last valid frame was at t = 0
+    assert [m for _, m in host.advance(trip_s)] == [FaultReport(FaultCode.WATCHDOG, 0xFF)]
+    pans, t_s = [], 0.25
+    while not pans or pans[-1] != 1000:
+        t_s += 0.020  # one refresh each (the grid is at multiples of 20 ms from boot)
+        host.advance(t_s)
+        pans.append(_status(host, len(pans), t_s).pulse_us[0])
+    steps = [a - b for a, b in zip([2000, *pans], pans, strict=False)]
+    assert steps == [120] * 8 + [40]  # 1000 µs at max_slew_us 120: 9 cycles, the last short
+    assert host.model.servo_positions_us[0] > 1500.0  # the slow servo lags far behind
+
+
+def test_a_repeated_seq_counts_no_lost_frames() -> None:
+    model = PicModel(0.0)
+    for seq in (10, 11, 11, 12, 14):  # a duplicate, then one lost
+        model.receive(encode(Heartbeat(0), seq), 0.0)
+    assert model.snapshot().seq_gaps == 1
+
+
+def test_a_reboot_outside_the_default_limits_holds_the_measured_pulse() -> None:
+    model = PicModel(0.0)
+    model.servo_positions_us = [2300.0, 700.0, 2600.0, 1500.0, 1500.0]
+    model.reset(1.0)
+    model.advance(2.0)  # 50 refreshes: nothing may move
+    assert model.snapshot().outputs_us == (2300, 700, 2500, 1500, 1500)
+    assert model.servo_positions_us[:2] == [2300.0, 700.0]
+
+
+def test_park_centre_rounds_an_odd_sum_down() -> None:
+    host = _ready()
+    host.one(SetLimits(0, 1001, 2002, 1500, 2000))
+    assert host.one(Park(1)) == Ack(MsgType.PARK)
+    assert host.model.snapshot().targets_us[0] == 1501
 
 
 def test_watchdog_parks_and_latches_until_cleared() -> None:
@@ -168,6 +236,11 @@ def test_malformed_and_wrong_direction_frames_are_nacked() -> None:
         Nack(0x42, NackCode.UNKNOWN_TYPE, 0xFF),
         Nack(MsgType.HEARTBEAT, NackCode.BAD_LENGTH, 0xFF),
         Nack(MsgType.ACK, NackCode.UNKNOWN_TYPE, 0xFF),
+    ]
+    # a PIC -> host TYPE with a wrong LEN is UNKNOWN_TYPE too: the type is checked first
+    late = model.receive(encode_raw(6, MsgType.ACK, b""), 0.0)
+    assert [parse(f) for f in decoder.feed(b"".join(late))] == [
+        Nack(MsgType.ACK, NackCode.UNKNOWN_TYPE, 0xFF)
     ]
 
 

@@ -52,7 +52,8 @@ def test_any_valid_frames_keep_outputs_inside_limits(steps: list[tuple[Message, 
         now_s += dt_s
         model.receive(encode(message, seq), now_s)
         model.advance(now_s)
-        for ch in model.channels:
+        for ch, position_us in zip(model.channels, model.servo_positions_us, strict=True):
             assert 500 <= ch.min_pulse_us < ch.max_pulse_us <= 2500
             assert ch.min_pulse_us <= ch.output_us <= ch.max_pulse_us
-            assert 500 <= ch.position_us <= 2500
+            assert ch.min_pulse_us <= ch.target_us <= ch.max_pulse_us
+            assert 500 <= position_us <= 2500
