@@ -14,6 +14,7 @@ from types import FrameType
 
 from alice.errors import ConfigError
 from alice.sim.virtual_pic import FaultSwitches, VirtualPic
+from alice.sim.virtual_pic_adapter import FTDI_PACKET_BYTES
 
 
 def _rate(text: str) -> float:
@@ -35,6 +36,19 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument("--delay-ms", type=float, default=0.0, help="delay every reply")
     parser.add_argument("--servo-speed-us-per-s", type=float, default=6000.0)
     parser.add_argument("--unplug-s", type=float, default=2.0, help="SIGUSR2 unplug duration")
+    parser.add_argument(
+        "--adapter-latency-ms",
+        type=float,
+        default=0.0,
+        help="USB-serial adapter latency timer: hold the PIC's bytes up to this long "
+        "(FTDI default 16; 0 = pass at once)",
+    )
+    parser.add_argument(
+        "--adapter-packet-bytes",
+        type=int,
+        default=FTDI_PACKET_BYTES,
+        help=f"a packet this full goes out at once (FTDI {FTDI_PACKET_BYTES})",
+    )
     parser.add_argument("--seed", type=int, default=None)
     return parser
 
@@ -45,9 +59,20 @@ def run(args: argparse.Namespace) -> int:
             "--delay-ms and --unplug-s must be >= 0 and --servo-speed-us-per-s > 0 "
             f"(got {args.delay_ms}, {args.unplug_s}, {args.servo_speed_us_per_s})"
         )
+    if not 0 <= args.adapter_latency_ms <= 255 or args.adapter_packet_bytes < 1:
+        raise ConfigError(
+            "--adapter-latency-ms must be 0..255 (an FTDI latency timer's range) and "
+            f"--adapter-packet-bytes >= 1 (got {args.adapter_latency_ms}, "
+            f"{args.adapter_packet_bytes})"
+        )
     faults = FaultSwitches(args.drop_rate, args.corrupt_rate, args.delay_ms)
     pic = VirtualPic(
-        args.link, servo_speed_us_per_s=args.servo_speed_us_per_s, faults=faults, seed=args.seed
+        args.link,
+        servo_speed_us_per_s=args.servo_speed_us_per_s,
+        faults=faults,
+        seed=args.seed,
+        adapter_latency_ms=args.adapter_latency_ms,
+        adapter_packet_bytes=args.adapter_packet_bytes,
     )
     done = threading.Event()
 
@@ -65,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         print(path, flush=True)
         print(
-            f"virtual PIC on {path} (pty {pic.pty_path}); SIGUSR1 resets it, SIGUSR2 unplugs "
+            f"virtual PIC on {path} (pty {pic.pty_path}, adapter latency "
+            f"{args.adapter_latency_ms:g} ms); SIGUSR1 resets it, SIGUSR2 unplugs "
             f"it for {args.unplug_s:g} s, SIGINT/SIGTERM stops it",
             file=sys.stderr,
             flush=True,

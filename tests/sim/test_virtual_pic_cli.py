@@ -40,6 +40,8 @@ async def test_virtual_pic_process(tmp_path: Path) -> None:
             str(link_path),
             "--unplug-s",
             "0.3",
+            "--adapter-latency-ms",
+            "16",  # an FTDI adapter at its default: replies held up to 16 ms
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -67,7 +69,9 @@ async def test_virtual_pic_process(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=10) == 0
         assert not link_path.exists()  # the symlink is removed on exit
-        assert proc.stderr is not None and "target frames applied" in proc.stderr.read()
+        assert proc.stderr is not None
+        stderr = proc.stderr.read()
+        assert "adapter latency 16 ms" in stderr and "target frames applied" in stderr
     finally:
         proc.kill()
         proc.wait(timeout=5)
@@ -83,6 +87,18 @@ def test_bad_rate_is_refused() -> None:
     )
     assert result.returncode == 2
     assert "expected a probability in [0, 1], got 1.5" in result.stderr
+
+
+def test_an_adapter_latency_outside_the_ftdi_range_is_refused() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "alice", "virtual-pic", "--adapter-latency-ms", "300"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert "--adapter-latency-ms must be 0..255" in result.stderr and "300" in result.stderr
 
 
 def test_link_in_a_missing_directory_is_a_clear_error(tmp_path: Path) -> None:
