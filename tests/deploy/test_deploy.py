@@ -127,8 +127,8 @@ def test_unit_hands_over_the_token_credential_the_api_reads() -> None:
 
 
 RULE_TOKEN = re.compile(r'^([A-Z_]+)(\{[A-Za-z0-9_]+\})?(==|!=|\+=|-=|:=|=)"([^"]*)"$')
-MATCH_KEYS = {"SUBSYSTEM", "KERNEL", "ATTR", "ATTRS", "ENV", "DRIVERS", "SUBSYSTEMS"}
-ASSIGN_KEYS = {"SYMLINK", "GROUP", "MODE", "TAG", "ENV", "OWNER"}
+MATCH_KEYS = {"ACTION", "SUBSYSTEM", "KERNEL", "ATTR", "ATTRS", "ENV", "DRIVERS", "SUBSYSTEMS"}
+ASSIGN_KEYS = {"SYMLINK", "GROUP", "MODE", "TAG", "ENV", "OWNER", "ATTR"}
 
 
 def rules() -> list[list[tuple[str, str, str, str]]]:
@@ -147,6 +147,21 @@ def rules() -> list[list[tuple[str, str, str, str]]]:
             tokens.append((key, attr or "", op, value))
         parsed.append(tokens)
     return parsed
+
+
+def test_udev_sets_the_pic_adapters_ftdi_latency_timer_to_1_ms() -> None:
+    def as_dict(tokens: list[tuple[str, str, str, str]]) -> dict[tuple[str, str, str], str]:
+        return {(k, a, op): v for k, a, op, v in tokens}
+
+    parsed = [as_dict(tokens) for tokens in rules()]
+    (timer,) = [r for r in parsed if ("ATTR", "{latency_timer}", "=") in r]
+    assert timer[("ATTR", "{latency_timer}", "=")] == "1"
+    assert timer[("ACTION", "", "==")] == "add"
+    assert timer[("SUBSYSTEM", "", "==")] == "usb-serial"
+    assert timer[("DRIVERS", "", "==")] == "ftdi_sio"
+    (pic,) = [r for r in parsed if r.get(("SYMLINK", "", "+=")) == "alice-pic"]
+    for attr in ("{idVendor}", "{idProduct}", "{serial}"):  # the same adapter as /dev/alice-pic
+        assert timer[("ATTRS", attr, "==")] == pic[("ATTRS", attr, "==")]
 
 
 def test_udev_rules_parse_and_name_both_devices() -> None:
