@@ -68,7 +68,11 @@ async def test_the_window_and_the_session_hold_at_16_ms_adapter_latency(
     assert adapter.max_hold_s <= LATENCY_MS / 1e3 + 1e-9
     # the window: every cycle ran on time and sent, none was skipped
     assert sched.stats.cycles >= RUN_S / 0.020 * 0.9
-    assert sched.stats.missed_windows == 0
+    # Strictly 0 failed 1 run in 4 at load average 9 on this shared 2-core VM: the process is
+    # not scheduled for > 20 ms now and then, whatever the link does. At most 1 % of windows
+    # (1 of 150 here); a link that held its cycle for the replies would miss far more.
+    # benchmarks/bench_adapter_latency.py counts them over 3000 cycles per latency.
+    assert sched.stats.missed_windows <= sched.stats.cycles // 100
     assert sched.stats.cycles_unsent == 0 and stats.cycles_skipped_busy == 0
     # the session: the first and only one; no reply ever timed out
     assert link.session == 1 and stats.sessions == 1
