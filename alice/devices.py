@@ -28,7 +28,7 @@ from alice.servo.serial_link import SerialLink
 from alice.sim.sim_camera import SimCamera
 from alice.sim.sim_capture import SOURCE_TEXT, FaultSwitch, sim_capture_opener
 from alice.sim.trajectories import circle_path, diamond_path, random_walk_draws, random_walks
-from alice.sim.virtual_pic import VirtualPic
+from alice.sim.virtual_pic import VirtualPic, VirtualPicSettings
 from alice.vision.camera import Camera
 from alice.vision.opencv_camera import OpenCvCamera
 
@@ -138,8 +138,14 @@ async def open_devices(
         pic: VirtualPic | None = None
         servo = settings.servo
         if settings.devices.pic == "sim":
-            pic = VirtualPic(
-                servo_speed_us_per_s=settings.sim.servo_speed_us_per_s, seed=settings.sim.seed
+            sim = settings.sim
+            pic = VirtualPic.from_settings(
+                VirtualPicSettings(
+                    servo_speed_us_per_s=sim.servo_speed_us_per_s,
+                    adapter_latency_ms=sim.adapter_latency_ms,
+                    adapter_packet_bytes=sim.adapter_packet_bytes,
+                ),
+                seed=sim.seed,
             )
             servo = servo.model_copy(update={"device": pic.start()})
             stack.callback(pic.stop)

@@ -64,6 +64,13 @@ class SimSettings(BaseModel):
     radius_px: float = Field(default=50.0, gt=0.0, le=1000.0)
     seed: int = 0
     servo_speed_us_per_s: float = Field(default=6000.0, gt=0.0, description="physical servo")
+    adapter_latency_ms: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=255.0,
+        description="the virtual PIC's USB-serial adapter latency timer (FTDI default 16)",
+    )
+    adapter_packet_bytes: int = Field(default=62, ge=1, le=4096, description="FTDI: 62")
     path_minutes: float = Field(default=20.0, gt=0.0, le=600.0, description="then it repeats")
     camera_fault_file: Path | None = Field(
         default=None,
