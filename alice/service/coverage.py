@@ -13,8 +13,9 @@ worker process behind a ``concurrent.futures.ProcessPoolExecutor``) and reports 
   ``timeout_s`` has its worker killed and replaced, and is skipped (it would overrun again).
 * Start method: ``forkserver`` by default. ``fork`` starts a worker in ~10 ms but forks a
   parent that by then runs Zenoh, OpenCV and executor threads (unsafe: a child can inherit a
-  lock held by a thread that no longer exists); ``spawn`` is safe but costs ~240 ms per
-  worker, paid again on every replacement. The fork server costs ~0.4 s once (at prewarm,
+  lock held by a thread that no longer exists); ``spawn`` is safe but costs ~0.4 s per
+  worker (421 ms first, 436 ms per replacement in docs/BENCHMARKS.md), paid again on every
+  replacement. The fork server costs ~0.4 s once (at prewarm,
   before the daemon reports READY) and ~30 ms per replacement (``benchmarks/bench_coverage.py``).
 """
 
