@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import os
 import shlex
 import sys
@@ -180,11 +179,6 @@ def run_with_progress(
 
 
 def _image_runner() -> Callable[..., list[RunRecord]]:
-    if importlib.util.find_spec(IMAGE_MODULE) is None:
-        raise ConfigError(
-            "--perception image: image perception is not installed"
-            f" ({IMAGE_MODULE} is missing); use --perception geometric"
-        )
     module = importlib.import_module(IMAGE_MODULE)
     runner: Callable[..., list[RunRecord]] = module.run_specs
     return runner

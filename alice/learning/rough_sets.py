@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -33,7 +32,6 @@ from alice.learning.ethogram import N_COLUMNS, Column
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 FloatArray = npt.NDArray[np.float64]
-E = TypeVar("E", bound=IntEnum)
 
 
 class EthogramError(AliceError, ValueError):
@@ -67,15 +65,6 @@ class ThresholdMode(IntEnum):
 
 DEFAULT_PROBES: tuple[Probe, ...] = (Probe.STATE, Probe.ACTION, Probe.REWARD)
 STATE_ACTION_PROBES: tuple[Probe, ...] = (Probe.STATE, Probe.ACTION)
-
-
-def parse_enum(kind: type[E], name: str, what: str) -> E:
-    """``"objects"`` → ``CoverageVariant.OBJECTS``; an unknown name is a ``ConfigError``."""
-    try:
-        return kind[name.strip().upper()]
-    except KeyError:
-        allowed = ", ".join(m.name.lower() for m in kind)
-        raise ConfigError(f"{what}: unknown value {name!r}; allowed: {allowed}") from None
 
 
 # --------------------------------------------------------------------------- generic sets

@@ -186,9 +186,6 @@ class TaskGraph:
                 log.error("%s tables not loaded: %s (starting fresh)", name, result.reason)
 
     # ------------------------------------------------------------------ the task group
-    def request_stop(self) -> None:
-        self._stop.set()
-
     async def run(self) -> None:
         """All stages until a stop is requested; then park, save and return."""
         sock = self._socket

@@ -220,12 +220,6 @@ class SerialLink:
             self._task = None
         self._close_port()
 
-    async def wait_connected(self, timeout_s: float) -> bool:
-        with contextlib.suppress(TimeoutError):
-            async with asyncio.timeout(timeout_s):
-                await self._connected.wait()
-        return self._ready
-
     async def park(self, mode: ParkMode = ParkMode.PARK) -> None:
         """Tell the PIC to park (or centre) now; stop the scheduler first or it overrides."""
         await self.request(Park(int(mode)))

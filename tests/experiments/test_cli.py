@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -93,13 +92,10 @@ def test_bad_seed_count_is_an_argument_error(
     assert "--seeds" in _user_error(capsys, "table1", "--seeds", "0", "--out", str(tmp_path))
 
 
-def test_image_perception_is_dispatched_or_refused_clearly(
+def test_image_perception_is_dispatched(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     args = ["table1", *QUICK, "--perception", "image", "--out", str(tmp_path)]
-    if importlib.util.find_spec("alice.experiments.image_perception") is None:
-        assert "image perception is not installed" in _user_error(capsys, *args)
-        return
     # The seam only: the vision engineer's module gets our run specs and returns records.
     # (Its rendering is tested in its own tests; here a stand-in keeps this fast.)
     import alice.experiments.image_perception as image
