@@ -8,7 +8,9 @@ no pickle: arrays are ``.npy`` members of a zip (``np.savez``) and are read back
 A save is atomic: a temporary file in the same directory is written and fsynced, renamed over
 the old file, and the directory is fsynced, so a crash at any point leaves either the old or
 the new file, never a mix. Save failures (disk full, read-only, permissions) come back as a
-:class:`SaveResult` with the reason; the previous file stays as it was.
+:class:`SaveResult` with the reason; the previous file stays as it was — except when only the
+final directory fsync fails: the new file has then replaced the old one, but the rename may
+not survive a power cut, and the reason says so.
 
 A load validates everything (schema version, algorithm name, expected shapes and dtypes,
 finite values). A file that fails is moved aside to ``<name>.corrupt-<UTC time>`` and the
@@ -343,7 +345,6 @@ class NpzTableStore:
                 size_bytes = tmp.tell()
             os.replace(tmp_name, path)
             tmp_name = None
-            _fsync_dir(self._directory)
         except OSError as exc:
             reason = exc.strerror or str(exc)
             return SaveResult(
@@ -355,6 +356,19 @@ class NpzTableStore:
         finally:
             if tmp_name is not None:
                 self._remove_quietly(Path(tmp_name))
+        try:
+            _fsync_dir(self._directory)
+        except OSError as exc:
+            reason = exc.strerror or str(exc)
+            return SaveResult(
+                False,
+                path,
+                f"saved {learned.algorithm} tables to {path}, replacing the previous file, but "
+                f"the directory {self._directory} could not be synced ({reason}): a power cut "
+                "now may bring the previous file back — check the disk (dmesg) and the "
+                "filesystem",
+                size_bytes=size_bytes,
+            )
         return SaveResult(True, path, size_bytes=size_bytes)
 
     def load(self, algorithm: str, expected: Mapping[str, TableSpec] | None = None) -> LoadResult:

@@ -3,6 +3,7 @@ full disks, and a process killed in the middle of a save."""
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import alice.service.store as store_module
 from alice.service.store import (
     LearnedTables,
     LoadStatus,
@@ -327,3 +329,24 @@ def test_kill_at_a_random_moment_of_repeated_saves_leaves_a_whole_file(tmp_path:
     # Whichever save won, the file is one complete save: every entry equals its episode.
     assert loaded.tables.episodes >= 3
     assert np.all(q == float(loaded.tables.episodes))
+
+
+def test_a_failed_directory_fsync_says_the_file_was_replaced(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The rename already happened when the directory fsync fails: the message must not claim
+    the previous file is unchanged (it is not), and the new tables are what a load finds."""
+    store = NpzTableStore(tmp_path)
+    assert store.save(tables(1.0)).ok
+
+    def eio(directory: Path) -> None:
+        raise OSError(errno.EIO, os.strerror(errno.EIO), str(directory))
+
+    monkeypatch.setattr(store_module, "_fsync_dir", eio)
+    result = store.save(tables(2.0))
+    assert not result.ok
+    assert "unchanged" not in result.error
+    assert "replacing the previous file" in result.error
+    assert os.strerror(errno.EIO) in result.error and "power cut" in result.error
+    loaded = NpzTableStore(tmp_path).load("q_learning", SPECS)
+    assert loaded.tables is not None and loaded.tables.tables["q"][0, 0] == 2.0
