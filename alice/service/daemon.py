@@ -14,7 +14,10 @@ thread: nothing slow sits on the loop. systemd gets READY once the devices are u
 WATCHDOG pings only from servo cycles that kept their deadline.
 
 SIGTERM or SIGINT: stop acting, stop the API, park the servos, save every controller's
-tables, close Zenoh and the devices, exit 0.
+tables, close Zenoh and the devices. The last line printed says what happened — whether the
+PIC confirmed the park, which tables were saved, which were not and why — and the exit
+status says it too (:class:`ExitStatus`, docs/OPERATIONS.md "systemd"): 0 only when the
+servos were parked and every table was saved.
 """
 
 from __future__ import annotations
@@ -27,9 +30,11 @@ import os
 import signal
 import socket
 import sys
+import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
+from enum import IntEnum
 from typing import TextIO
 
 import cv2
@@ -49,7 +54,7 @@ from alice.service.pose_history import PoseHistory
 from alice.service.records import StepTiming, episode_record, health_record, state_record
 from alice.service.robot import LoopState, Robot, RobotParts, percentile
 from alice.service.settings import AliceSettings
-from alice.service.store import LoadStatus, NpzTableStore
+from alice.service.store import LoadStatus, NpzTableStore, SaveResult
 from alice.service.target_stage import TargetStage
 from alice.servo.limits import ServoLimits, us_to_steps
 from alice.servo.protocol import Channel, ParkMode
@@ -68,6 +73,53 @@ _WARN_EVERY_S = 10.0
 
 class _StopRequestedError(Exception):
     """Raised inside the task group to end it (a signal arrived)."""
+
+
+class ExitStatus(IntEnum):
+    """How ``alice run`` ends after a stop (2, bad settings, is ``alice.cli``'s).
+
+    8 + 1 when the servos were not parked, 8 + 2 when a table was not saved: systemd gives
+    0–7 and 64–78 names of their own (``status=4/NOPERMISSION``), 9–11 it shows as numbers.
+    """
+
+    OK = 0
+    NOT_PARKED = 9
+    NOT_SAVED = 10
+    NOT_PARKED_NOT_SAVED = 11
+
+
+@dataclass(frozen=True, slots=True)
+class ShutdownReport:
+    """What the shutdown did: the park (``park_error`` None = the PIC acknowledged it) and
+    each controller's final save."""
+
+    park_error: str | None
+    saved: tuple[str, ...]
+    failed: tuple[tuple[str, str], ...]  # (controller, why its save failed)
+
+    @property
+    def exit_status(self) -> ExitStatus:
+        bits = (1 if self.park_error is not None else 0) | (2 if self.failed else 0)
+        return ExitStatus(8 + bits) if bits else ExitStatus.OK
+
+    def line(self) -> str:
+        """The daemon's last line, one line whatever happened."""
+        if self.park_error is None:
+            parts = ["servos parked"]
+        else:
+            parts = [f"servos NOT parked ({self.park_error})"]
+        if self.saved:
+            parts.append("tables saved: " + ", ".join(self.saved))
+        if self.failed:
+            parts.append(
+                "tables NOT saved: "
+                + ", ".join(f"{name} ({reason})" for name, reason in self.failed)
+            )
+        if not self.saved and not self.failed:
+            parts.append("no tables to save")
+        status = self.exit_status
+        head = "alice: stopped" if status is ExitStatus.OK else f"alice: stopped, exit {status}"
+        return f"{head}: " + "; ".join(parts)
 
 
 def _step_range(limits: ServoLimits) -> tuple[float, float]:
@@ -133,6 +185,10 @@ class TaskGraph:
         self._waiting: dict[tuple[str, int], FinishedEpisode] = {}
         self._save_names: set[str] = set()
         self._save_wanted = asyncio.Event()
+        # One save at a time: a periodic save cancelled at shutdown goes on in its thread,
+        # and must land before the shutdown's newer save of the same controller, not after.
+        self._save_lock = threading.Lock()
+        self.report: ShutdownReport | None = None  # set by the shutdown
         self._stop = stop if stop is not None else asyncio.Event()
         # The stage loops also end on this flag: on Python 3.11 ``asyncio.wait_for`` (inside
         # ``Latest.wait_newer``) can swallow the task group's one cancellation when a value
@@ -217,21 +273,38 @@ class TaskGraph:
         raise _StopRequestedError
 
     async def _shutdown(self) -> None:
-        link = self.devices.link
-        log.info("shutdown: parking the servos")
-        try:
-            await asyncio.wait_for(link.park(ParkMode.PARK), self.settings.loop.park_timeout_s)
-        except (TimeoutError, DeviceError) as exc:
-            log.warning("servos not parked at shutdown: %s", exc or "no answer")
+        park_error = await self._park()
         log.info("shutdown: finishing the coverage updates")
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self.updater.drain(), 1.0)
         await self.updater.aclose()
         log.info("shutdown: saving %s", ", ".join(self.bank.known()))
+        saved: list[str] = []
+        failed: list[tuple[str, str]] = []
         for name in self.bank.known():
-            await self._save(name)
+            error = await self._save(name)
+            if error is None:
+                saved.append(name)
+            else:
+                failed.append((name, error))
+        self.report = ShutdownReport(park_error, tuple(saved), tuple(failed))
         self._locate_pool.shutdown(wait=False)
         log.info("shutdown: closing telemetry and devices")
+
+    async def _park(self) -> str | None:
+        """Park the servos; None once the PIC acknowledged it, else why not."""
+        log.info("shutdown: parking the servos")
+        timeout_s = self.settings.loop.park_timeout_s
+        try:
+            await asyncio.wait_for(self.devices.link.park(ParkMode.PARK), timeout_s)
+        except TimeoutError:
+            reason = f"the PIC did not acknowledge PARK within {timeout_s:g} s"
+        except DeviceError as exc:
+            reason = str(exc)
+        else:
+            return None
+        log.error("servos not parked at shutdown: %s", reason)
+        return reason
 
     def _warn(self, stage: str, message: str) -> None:
         """Log a stage's fault once per message, then at most every ``_WARN_EVERY_S``."""
@@ -397,14 +470,24 @@ class TaskGraph:
             for name in sorted(names):
                 await self._save(name)
 
-    async def _save(self, name: str) -> None:
-        result = await asyncio.to_thread(self.store.save, self.bank.snapshot(name))
+    async def _save(self, name: str) -> str | None:
+        """Save controller ``name``'s tables; None when saved, else why not."""
+        snapshot = self.bank.snapshot(name)
+
+        def save() -> SaveResult:
+            with self._save_lock:
+                return self.store.save(snapshot)
+
+        result = await asyncio.to_thread(save)
+        state = self.loop_state
         if result.ok:
-            self.loop_state.save_error = ""
-        else:
-            self.loop_state.save_error = result.error  # shown on /health until a save works
-            self.loop_state.saves_failed += 1
-            log.error("%s", result.error)
+            state.saved_at_s[name] = self.clock.now_s()
+            state.save_errors.pop(name, None)
+            return None
+        state.save_errors[name] = result.error  # shown on /health until a save of it works
+        state.saves_failed += 1
+        log.error("%s", result.error)
+        return result.error
 
     # ------------------------------------------------------------------ health
     async def _health(self) -> None:
@@ -433,6 +516,13 @@ class TaskGraph:
             "servo": {k: float(v) for k, v in self.scheduler.stats.snapshot().items()},
             "link": {k: float(v) for k, v in asdict(link).items() if isinstance(v, int | float)},
             "coverage": {s.name.lower(): float(n) for s, n in self.updater.counts.items()},
+            "store": {
+                "saves_failed": float(state.saves_failed),
+                **{
+                    f"{name}_saved_age_s": self.clock.now_s() - t_s
+                    for name, t_s in sorted(state.saved_at_s.items())
+                },
+            },
         }
         runtime = ComponentStatus(
             ok=True,
@@ -467,14 +557,20 @@ def describe(graph: TaskGraph, settings: AliceSettings) -> str:
     if tele.enabled:
         lines.append(f"  telemetry     Zenoh keys alice/{tele.robot_id}/**")
         lines.append(f"  watch it      alice monitor --robot {tele.robot_id}")
-    lines.append("  stop it       Ctrl-C (or SIGTERM): parks the servos and saves the tables")
+    lines.append(
+        "  stop it       Ctrl-C (or SIGTERM): parks the servos and saves the tables; the last"
+        " line and the exit status say whether both happened"
+    )
     return "\n".join(lines)
 
 
 async def run_daemon(
     settings: AliceSettings, out: TextIO = sys.stdout, on_ready: Callable[[], None] | None = None
 ) -> int:
-    """The whole service: devices up, READY, stages until SIGTERM/SIGINT, clean shutdown."""
+    """The whole service: devices up, READY, stages until SIGTERM/SIGINT, shutdown.
+
+    Returns the :class:`ExitStatus` of the shutdown; its last line says the same in words.
+    """
     loop = asyncio.get_running_loop()
     notifier = SystemdNotifier.from_environ()
     stop_requested = asyncio.Event()  # a signal during start-up stops right after it
@@ -487,6 +583,7 @@ async def run_daemon(
         loop.add_signal_handler(sig, stop, sig.name)
     pool = ProcessCoveragePool(settings.coverage.start_method)
     graph: TaskGraph | None = None
+    report: ShutdownReport | None = None
     cv2.setNumThreads(settings.vision.opencv_threads)
     try:
         await pool.start()  # before Zenoh and OpenCV start threads: the fork server forks clean
@@ -514,6 +611,12 @@ async def run_daemon(
             graph.gc.uninstall()
         log.info("shutdown: stopping the coverage worker")
         await pool.aclose()
+        report = graph.report if graph is not None else None
+        if report is not None:
+            notifier.status(report.line())
         notifier.close()
-    _say("alice: stopped (servos parked, tables saved)", out)
-    return 0
+    if report is None:  # a signal before the stages ran: nothing was moved or learned
+        _say("alice: stopped before tracking started: nothing to park or save", out)
+        return int(ExitStatus.OK)
+    _say(report.line(), out)
+    return int(report.exit_status)

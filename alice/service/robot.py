@@ -64,7 +64,10 @@ class LoopState:
     frames_located: int = 0
     frame_to_command_ms: deque[float] = field(default_factory=lambda: deque(maxlen=3000))
     frame_size_px: tuple[int, int] | None = None
-    save_error: str = ""  # why the newest table save failed; "" once one succeeds
+    # controller → clock time of its newest successful table save / why its newest save
+    # failed (kept until a save of that controller works)
+    saved_at_s: dict[str, float] = field(default_factory=dict)
+    save_errors: dict[str, str] = field(default_factory=dict)
     saves_failed: int = 0
 
 
@@ -73,6 +76,35 @@ def percentile(values: Sequence[float], q: float) -> float | None:
     if not values:
         return None
     return float(np.percentile(np.asarray(values), q, method="inverted_cdf"))
+
+
+def store_health(loop: LoopState, now_s: float) -> ComponentHealth:
+    """Each controller's newest successful save and its age, or why its saves fail.
+
+    ``age_s`` is the age of the newest successful save of any controller (None before the
+    first); ``ok`` is false while some controller's newest save failed.
+    """
+    names = sorted({*loop.saved_at_s, *loop.save_errors})
+    if not names:
+        return ComponentHealth(
+            ok=True, detail="nothing saved yet (tables are saved at each episode end)"
+        )
+    parts = []
+    for name in names:
+        saved_at_s = loop.saved_at_s.get(name)
+        age = None if saved_at_s is None else f"{now_s - saved_at_s:.1f} s ago"
+        error = loop.save_errors.get(name)
+        if error is None:
+            parts.append(f"{name} saved {age}")
+        else:
+            last = "never saved" if age is None else f"last saved {age}"
+            parts.append(f"{name} NOT saved ({last}): {error}")
+    newest_s = max(loop.saved_at_s.values(), default=None)
+    return ComponentHealth(
+        ok=not loop.save_errors,
+        detail="; ".join(parts),
+        age_s=None if newest_s is None else now_s - newest_s,
+    )
 
 
 @dataclass(slots=True)
@@ -174,9 +206,7 @@ class Robot:
                 ok=p.pool.worker_pid is not None,
                 detail=f"worker {p.pool.worker_pid}, {p.pool.restarts} restarts",
             ),
-            "store": ComponentHealth(
-                ok=not p.loop.save_error, detail=p.loop.save_error or "tables saved"
-            ),
+            "store": store_health(p.loop, now_s),
         }
 
     def health(self) -> Health:

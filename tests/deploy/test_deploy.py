@@ -10,6 +10,7 @@ import tomllib
 from pathlib import Path
 
 from alice.api.access import CREDENTIAL_NAME
+from alice.service.daemon import ExitStatus
 from alice.service.settings import AliceSettings, load_settings
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -88,6 +89,18 @@ def test_unit_is_a_watched_notify_service_that_restarts_on_failure() -> None:
     assert re.fullmatch(r"\d+s", watchdog) and 1 <= int(watchdog[:-1]) <= 30
     assert one("Service", "ExecStart").split()[:2] == ["/opt/alice/venv/bin/alice", "run"]
     assert "--config /etc/alice/alice.toml" in one("Service", "ExecStart")
+
+
+def test_restart_policy_sees_the_shutdown_failures() -> None:
+    """A stop that left the servos unparked or a table unsaved exits 9/10/11; the unit must
+    count those as failures: Restart=on-failure (not on-abnormal, which ignores exit codes),
+    and none of them listed as a success or as "do not restart"."""
+    assert one("Service", "Restart") in ("on-failure", "always")
+    codes = {int(s) for s in ExitStatus if s is not ExitStatus.OK}
+    assert codes == {9, 10, 11}
+    for key in ("SuccessExitStatus", "RestartPreventExitStatus"):
+        listed = {word for value in values("Service", key) for word in value.split()}
+        assert not codes & {int(w) for w in listed if w.isdigit()}, (key, listed)
 
 
 def test_unit_hardening() -> None:

@@ -169,6 +169,12 @@ class Daemon:
             self.proc.kill()
 
 
+def last_line(daemon: Daemon) -> str:
+    lines = [line.strip() for line in daemon.stdout if line.strip()]
+    assert lines, "no output on stdout"
+    return lines[-1]
+
+
 async def until(condition: Any, timeout_s: float, what: str) -> None:
     deadline_s = time.monotonic() + timeout_s
     while not condition():
@@ -329,7 +335,10 @@ async def test_alice_run_end_to_end(tmp_path: Path) -> None:
         finally:
             daemon.kill()
     assert code == 0, "".join(daemon.stderr[-30:])
-    assert any("tables saved" in line for line in daemon.stdout)
+    # The last line says what the shutdown did: parked, and each controller that ran saved.
+    assert last_line(daemon) == (
+        "alice: stopped: servos parked; tables saved: rf_q_learning, sarsa, classical"
+    )
 
     # The tables of both controllers that ran were saved, and they hold learning.
     store = NpzTableStore(tmp_path / "state")
@@ -353,6 +362,8 @@ async def test_alice_run_end_to_end(tmp_path: Path) -> None:
         finally:
             again.kill()
     assert code == 0
+    saved_again = last_line(again).removeprefix("alice: stopped: servos parked; tables saved: ")
+    assert sorted(saved_again.split(", ")) == ["classical", "rf_q_learning", "sarsa"]
     log = "".join(again.stderr)
     assert "loaded rf_q_learning tables" in log and "loaded sarsa tables" in log
     after = store.load("rf_q_learning")
