@@ -16,14 +16,24 @@ with an operator-readable reason; the API answers 409 with that reason.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Literal, Protocol, get_args
+from typing import Annotated, Any, Literal, Protocol, get_args
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    GetCoreSchemaHandler,
+    GetJsonSchemaHandler,
+    model_validator,
+)
+from pydantic.json_schema import JsonSchemaValue
+from pydantic_core import PydanticCustomError, core_schema
 
 from alice.errors import AliceError
 
@@ -48,35 +58,130 @@ class ControlRejectedError(AliceError):
     """The robot cannot carry out a well-formed request now; the message says why."""
 
 
-class Params(BaseModel):
-    """The run-time tunable parameters (SPEC §2–§5), validated as a whole.
+@dataclass(frozen=True, slots=True)
+class Range:
+    """``Annotated`` metadata: the value must lie in [lo, hi]; the schema says so
+    (``minimum``/``maximum``) and a 422 names the whole range, not just the bound crossed."""
 
-    ``delta_px`` is the half-width of the S4 dead-band in processed pixels (used when
-    ``grid == "deadband"``); episode bounds are in controller steps.
+    lo: float
+    hi: float
+
+    def __get_pydantic_core_schema__(
+        self, source: Any, handler: GetCoreSchemaHandler
+    ) -> core_schema.CoreSchema:
+        return core_schema.no_info_after_validator_function(self._check, handler(source))
+
+    def __get_pydantic_json_schema__(
+        self, schema: core_schema.CoreSchema, handler: GetJsonSchemaHandler
+    ) -> JsonSchemaValue:
+        out = handler(schema)
+        out.update(minimum=self.lo, maximum=self.hi)
+        return out
+
+    def _check(self, value: float) -> float:
+        if not self.lo <= value <= self.hi:  # NaN too
+            raise PydanticCustomError(
+                "out_of_range",
+                "{value} is outside the allowed range [{lo}, {hi}]",
+                {"value": value, "lo": self.lo, "hi": self.hi},
+            )
+        return value
+
+
+@dataclass(frozen=True, slots=True)
+class OneOf:
+    """``Annotated`` metadata: the value must be one of ``values``; the schema's ``enum``."""
+
+    values: tuple[int, ...]
+
+    def __get_pydantic_core_schema__(
+        self, source: Any, handler: GetCoreSchemaHandler
+    ) -> core_schema.CoreSchema:
+        return core_schema.no_info_after_validator_function(self._check, handler(source))
+
+    def __get_pydantic_json_schema__(
+        self, schema: core_schema.CoreSchema, handler: GetJsonSchemaHandler
+    ) -> JsonSchemaValue:
+        out = handler(schema)
+        out["enum"] = list(self.values)
+        return out
+
+    def _check(self, value: int) -> int:
+        if value not in self.values:
+            raise PydanticCustomError(
+                "not_one_of",
+                "{value} is not one of {allowed}",
+                {"value": value, "allowed": ", ".join(map(str, self.values))},
+            )
+        return value
+
+
+def _whole(value: Any) -> Any:
+    """``2.0`` for an integer field is the integer 2: JSON has one number type and JSON
+    Schema counts 2.0 as an integer, so the schema cannot tell the two apart and neither
+    may the server. ``2.5``, ``"2"`` and ``true`` stay wrong (strict validation)."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+WHOLE = BeforeValidator(_whole)
+
+# One type per tunable, shared by ``Params`` (GET) and ``alice.api.models.ParamsPatch``
+# (PATCH), so both state the same ranges: those the settings allow (``[learning]`` =
+# ``alice.learning.params.LearningParams``, ``[vision]`` decimation; tests/api check it).
+Alpha = Annotated[float, Range(0.0, 1.0), Field(description="critic / Q step size α")]
+Beta = Annotated[float, Range(0.0, 10.0), Field(description="actor preference step size β")]
+Gamma = Annotated[float, Range(0.0, 1.0), Field(description="discount γ")]
+Epsilon = Annotated[float, Range(0.0, 1.0), Field(description="exploration ε")]
+DeltaPx = Annotated[
+    float, Range(0.0, 1000.0), Field(description="S4 dead-band half-width δ (processed px)")
+]
+TMinSteps = Annotated[
+    int,
+    WHOLE,
+    Range(1, 100_000_000),
+    Field(description="episode lower bound T_min (controller steps); at most t_max_steps"),
+]
+TMaxSteps = Annotated[
+    int,
+    WHOLE,
+    Range(1, 100_000_000),
+    Field(description="episode upper bound T_max (controller steps); at least t_min_steps"),
+]
+Decimation = Annotated[
+    int,
+    WHOLE,
+    OneOf(DECIMATION_FACTORS),
+    Field(description="block-averaging factor: 1, 2, 4 or 8 (must divide the camera frame)"),
+]
+GridField = Annotated[Grid, Field(description="state grid: dead-band or uniform thirds")]
+NuBarVariantField = Annotated[NuBarVariant, Field(description="average rough coverage form")]
+LocatorField = Annotated[LocatorMethod, Field(description="target locator: SSD or grey-level")]
+
+
+class Params(BaseModel):
+    """The run-time tunable parameters (SPEC §2–§5) in use, validated as a whole.
+
+    The learning parameters (all but ``decimation`` and ``locator``) are the active
+    controller's own: each controller keeps its own set. ``delta_px`` is the half-width of
+    the S4 dead-band in processed pixels (used when ``grid == "deadband"``); episode bounds
+    are in controller steps.
     """
 
     model_config = ConfigDict(strict=True, extra="forbid", frozen=True)
 
-    alpha: float = Field(0.1, ge=0.0, le=1.0, description="critic / Q step size α")
-    beta: float = Field(0.1, ge=0.0, le=10.0, description="actor preference step size β")
-    gamma: float = Field(0.1, ge=0.0, le=1.0, description="discount γ")
-    epsilon: float = Field(0.1, ge=0.0, le=1.0, description="exploration ε")
-    delta_px: float = Field(
-        2.0, ge=0.0, le=1000.0, description="S4 dead-band half-width δ (processed px)"
-    )
-    grid: Grid = Field("deadband", description="state grid: dead-band or uniform thirds")
-    nu_bar_variant: NuBarVariant = Field("literal", description="average rough coverage form")
-    t_min_steps: int = Field(5000, ge=1, le=10_000_000, description="episode lower bound T_min")
-    t_max_steps: int = Field(10000, ge=1, le=10_000_000, description="episode upper bound T_max")
-    decimation: int = Field(4, description="block-averaging factor: 1, 2, 4 or 8")
-    locator: LocatorMethod = Field("ssd", description="target locator: SSD or grey-level")
-
-    @field_validator("decimation")
-    @classmethod
-    def _decimation_factor(cls, value: int) -> int:
-        if value not in DECIMATION_FACTORS:
-            raise ValueError(f"decimation must be one of {DECIMATION_FACTORS}, found {value}")
-        return value
+    alpha: Alpha = 0.1
+    beta: Beta = 0.1
+    gamma: Gamma = 0.1
+    epsilon: Epsilon = 0.1
+    delta_px: DeltaPx = 2.0
+    grid: GridField = "deadband"
+    nu_bar_variant: NuBarVariantField = "literal"
+    t_min_steps: TMinSteps = 5000
+    t_max_steps: TMaxSteps = 10000
+    decimation: Decimation = 4
+    locator: LocatorField = "ssd"
 
     @model_validator(mode="after")
     def _bounds_ordered(self) -> Params:
@@ -89,14 +194,18 @@ class Params(BaseModel):
 
 
 class Region(BaseModel):
-    """A rectangle of the full-resolution camera frame (OpenCV pixels, top-left origin)."""
+    """A rectangle of the full-resolution camera frame (OpenCV pixels, top-left origin).
+
+    As a request (``POST /template/lock``) a region reaching past the frame is moved inside
+    it, and cut to the frame where it is larger; the answer is the region used.
+    """
 
     model_config = ConfigDict(strict=True, extra="forbid", frozen=True)
 
-    x_px: int = Field(ge=0, description="left edge")
-    y_px: int = Field(ge=0, description="top edge")
-    w_px: int = Field(ge=4, le=4096, description="width")
-    h_px: int = Field(ge=4, le=4096, description="height")
+    x_px: Annotated[int, WHOLE] = Field(ge=0, le=4095, description="left edge")
+    y_px: Annotated[int, WHOLE] = Field(ge=0, le=4095, description="top edge")
+    w_px: Annotated[int, WHOLE] = Field(ge=4, le=4096, description="width")
+    h_px: Annotated[int, WHOLE] = Field(ge=4, le=4096, description="height")
 
 
 class Status(BaseModel):
@@ -192,11 +301,17 @@ class ControllerSelect(Protocol):
 
 
 class ParamsControl(Protocol):
-    """Read and replace the tunable parameters (the API merges and validates patches)."""
+    """Read and change the tunable parameters (the API merges and validates patches)."""
 
-    def params(self) -> Params: ...
+    def params(self) -> Params:
+        """The values in use, exactly (what ``set_params`` was given, not a rounded view)."""
+        ...
 
-    def set_params(self, params: Params) -> Params: ...
+    def set_params(self, params: Params, fields: Collection[str]) -> Params:
+        """Change the ``fields`` named to their values in ``params`` (the current values
+        with the patch applied, validated as a whole); every other parameter stays as it is.
+        Returns the parameters now in use."""
+        ...
 
 
 class TargetControl(Protocol):

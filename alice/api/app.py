@@ -20,7 +20,7 @@ import logging
 import math
 import socket
 from collections import Counter
-from collections.abc import AsyncIterator, Iterator, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequence
 from importlib import resources
 from typing import Annotated, Any
 
@@ -33,6 +33,7 @@ from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import ValidationError
 from starlette.middleware.trustedhost import TrustedHostMiddleware
+from starlette.routing import Route
 from starlette.staticfiles import StaticFiles
 from swagger_ui_bundle import swagger_ui_path
 
@@ -72,6 +73,16 @@ _GUARDED: dict[int | str, dict[str, Any]] = {
     401: {"model": Problem, "description": "missing or wrong bearer token"},
     409: {"model": Problem, "description": "the robot cannot do this now"},
 }
+# A body the server cannot parse at all (JSON that is not UTF-8, a broken multipart form) is
+# answered 400 by FastAPI/Starlette before any validation; a body over the limit is 413.
+_UNPARSABLE: dict[int | str, dict[str, Any]] = {
+    400: {
+        "model": Problem,
+        "description": "the body cannot be parsed (not UTF-8, or a broken multipart form)",
+    },
+    413: {"model": Problem, "description": "the body is larger than the API accepts"},
+}
+_WITH_BODY = {**_GUARDED, **_UNPARSABLE}
 
 
 class StreamGate:
@@ -177,50 +188,85 @@ def _read_routes(app: FastAPI, control: RobotControl, snapshots: dict[str, Snaps
         return control.params()
 
 
-def _check_region(region: Region, status: Status) -> None:
+def _fit_region(region: Region, status: Status) -> Region:
+    """``region`` moved inside the frame (and cut to it where larger); as given while the
+    frame size is not known yet (the robot then refuses what does not fit)."""
     width_px, height_px = status.frame_width_px, status.frame_height_px
-    if width_px is not None and region.x_px + region.w_px > width_px:
-        raise _unprocessable(
-            ("body", "w_px"),
-            f"x_px + w_px = {region.x_px + region.w_px} exceeds the frame width {width_px} px",
-        )
-    if height_px is not None and region.y_px + region.h_px > height_px:
-        raise _unprocessable(
-            ("body", "h_px"),
-            f"y_px + h_px = {region.y_px + region.h_px} exceeds the frame height {height_px} px",
-        )
+    if width_px is None or height_px is None:
+        return region
+    w_px, h_px = min(region.w_px, width_px), min(region.h_px, height_px)
+    x_px, y_px = min(region.x_px, width_px - w_px), min(region.y_px, height_px - h_px)
+    return Region(x_px=x_px, y_px=y_px, w_px=w_px, h_px=h_px)
 
 
 def _learning_routes(app: FastAPI, control: RobotControl, guard: Any) -> None:
-    kw: dict[str, Any] = {"tags": ["control"], "dependencies": [guard], "responses": _GUARDED}
+    kw: dict[str, Any] = {"tags": ["control"], "dependencies": [guard], "responses": _WITH_BODY}
+    conflict: dict[int | str, dict[str, Any]] = {
+        409: {
+            "model": Problem,
+            "description": "well-formed but not applicable now: with the values it leaves "
+            "alone the result breaks T_min ≤ T_max, or the decimation does not divide the "
+            "camera frame, or the template does not fit the new decimation",
+        }
+    }
 
     @app.put("/controller", response_model=ControllerState, **kw)
     async def put_controller(choice: ControllerChoice) -> ControllerState:
         """Switch to another controller; each keeps its own learned tables."""
-        control.select_controller(choice.name)
-        return ControllerState(active=choice.name)
+        control.select_controller(choice.chosen)
+        return ControllerState(active=choice.chosen)
 
-    @app.patch("/params", response_model=Params, **kw)
+    patch_kw = {**kw, "responses": {**_WITH_BODY, **conflict}}
+
+    @app.patch("/params", response_model=Params, **patch_kw)
     async def patch_params(patch: ParamsPatch) -> Params:
-        """Change some parameters; the result is validated as a whole (e.g. T_min ≤ T_max)."""
+        """Change the parameters named; the others keep their values. Each field is checked
+        against its range (422); the result as a whole (T_min ≤ T_max with the values not
+        named) and against the robot (decimation must divide the frame) — 409 if not."""
         changes = patch.model_dump(exclude_unset=True)
         try:
             merged = Params.model_validate({**control.params().model_dump(), **changes})
         except ValidationError as exc:
-            raise RequestValidationError(
-                [{**e, "loc": ("body", *e["loc"])} for e in exc.errors()]
-            ) from None
-        return control.set_params(merged)
+            reasons = "; ".join(str(e["msg"]).removeprefix("Value error, ") for e in exc.errors())
+            raise ControlRejectedError(reasons) from None
+        return control.set_params(merged, frozenset(changes))
 
 
 def _target_routes(app: FastAPI, control: RobotControl, settings: ApiSettings, guard: Any) -> None:
-    kw: dict[str, Any] = {"tags": ["control"], "dependencies": [guard], "responses": _GUARDED}
+    kw: dict[str, Any] = {"tags": ["control"], "dependencies": [guard], "responses": _WITH_BODY}
 
-    @app.post("/template", response_model=TemplateAccepted, status_code=202, **kw)
+    # What an upload must be, in the schema: JSON Schema cannot state an image's size, so the
+    # description says it and ``x-image`` gives the numbers to a client (or a fuzzer).
+    media_types = ["image/png", "image/jpeg"]
+    image_rule: dict[str, Any] = {
+        "media_types": media_types,
+        "min_side_px": settings.min_template_px,
+        "max_side_px": settings.max_template_px,
+        "within_frame": True,
+        "max_bytes": settings.max_template_bytes,
+    }
+    file_doc = (
+        f"PNG or JPEG image of the target: each side {settings.min_template_px}–"
+        f"{settings.max_template_px} px and no larger than the camera frame (GET /status "
+        f"frame_width_px × frame_height_px), at most {settings.max_template_bytes} bytes; "
+        "anything else is 422"
+    )
+    encoding = {"file": {"contentType": ", ".join(media_types)}}
+    upload_extra = {"requestBody": {"content": {"multipart/form-data": {"encoding": encoding}}}}
+
+    @app.post(
+        "/template",
+        response_model=TemplateAccepted,
+        status_code=202,
+        openapi_extra=upload_extra,
+        **kw,
+    )
     async def post_template(
-        file: Annotated[bytes, File(description="PNG or JPEG image of the target")],
+        # a default, not ``Annotated``: these annotations are strings resolved in the
+        # module's globals, where ``file_doc`` does not exist
+        file: bytes = File(description=file_doc, json_schema_extra={"x-image": image_rule}),
     ) -> TemplateAccepted:
-        """Upload the template the locator searches for."""
+        """Upload the template the locator searches for (see ``file`` for what it must be)."""
         status = control.status()
         max_w = min(settings.max_template_px, status.frame_width_px or settings.max_template_px)
         max_h = min(settings.max_template_px, status.frame_height_px or settings.max_template_px)
@@ -235,9 +281,12 @@ def _target_routes(app: FastAPI, control: RobotControl, settings: ApiSettings, g
 
     @app.post("/template/lock", response_model=Region, status_code=202, **kw)
     async def lock_template(region: Annotated[Region | None, Body()] = None) -> Region:
-        """Take the template from the current frame: a region, or the centre by default."""
+        """Take the template from the current frame: a region, or the centre by default.
+
+        A region reaching past the frame is moved inside it (cut to the frame where larger);
+        the answer is the region used."""
         if region is not None:
-            _check_region(region, control.status())
+            region = _fit_region(region, control.status())
         return control.lock_region(region)
 
 
@@ -357,6 +406,37 @@ def _view_routes(
         )
 
 
+_HTTP_METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS", "TRACE"})
+
+
+def _allow_routes(app: FastAPI) -> None:
+    """Every path answers OPTIONS (204) and every other standard method it lacks (405) with
+    an ``Allow`` header naming all the methods it has: Starlette's own 405 names only those
+    of the first route of the path (``GET`` on /controller, although PUT exists)."""
+    methods: dict[str, set[str]] = {}
+    for route in app.routes:
+        if isinstance(route, Route) and route.methods:
+            methods.setdefault(route.path, set()).update(route.methods)
+    for path, found in methods.items():
+        answer = _allow_answer(", ".join(sorted(found | {"OPTIONS"})))
+        app.add_api_route(
+            path, answer, methods=sorted(_HTTP_METHODS - found), include_in_schema=False
+        )
+
+
+def _allow_answer(allow: str) -> Callable[[Request], Awaitable[Response]]:
+    async def answer(request: Request) -> Response:
+        if request.method == "OPTIONS":
+            return Response(status_code=204, headers={"Allow": allow})
+        return JSONResponse(
+            {"detail": f"{request.method} is not allowed on {request.url.path}; use {allow}"},
+            status_code=405,
+            headers={"Allow": allow},
+        )
+
+    return answer
+
+
 DOCS_ASSETS = "/docs-assets"
 
 
@@ -423,6 +503,7 @@ def create_app(
     _motion_routes(app, control, guard)
     _view_routes(app, control, settings, gate=gate, counts=counts, failures=failures)
     _docs_routes(app)
+    _allow_routes(app)  # last: it looks at every route above
     return app
 
 

@@ -9,16 +9,32 @@ strings.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    field_validator,
+    model_validator,
+)
 
 from alice.control import (
     CONTROLLER_NAMES,
+    Alpha,
+    Beta,
     ControllerName,
-    Grid,
-    LocatorMethod,
-    NuBarVariant,
+    Decimation,
+    DeltaPx,
+    Epsilon,
+    Gamma,
+    GridField,
+    LocatorField,
+    NuBarVariantField,
+    TMaxSteps,
+    TMinSteps,
 )
 
 
@@ -55,22 +71,43 @@ def _reject_null(value: Any) -> Any:
     return value
 
 
+def _no_default(schema: dict[str, Any]) -> None:
+    schema.pop("default", None)  # "absent" is not a value a client can send
+
+
+def _keep(description: str | None = None, **extra: Any) -> Any:
+    """An optional field whose schema is its type only: it may be left out, never null.
+
+    Unset fields hold None internally; read a body like this only through
+    ``model_fields_set`` / ``model_dump(exclude_unset=True)``.
+    """
+
+    def schema(out: dict[str, Any]) -> None:
+        _no_default(out)
+        out.update(extra)
+
+    if description is None:
+        return Field(None, json_schema_extra=schema)
+    return Field(None, description=description, json_schema_extra=schema)
+
+
 class ParamsPatch(BaseModel):
-    """Fields to change; omitted fields keep their values. Ranges are those of GET /params."""
+    """Fields to change; omitted fields keep their values (``null`` is refused: leave the
+    field out). Types and ranges are those of GET /params, so its body is a valid patch."""
 
     model_config = ConfigDict(strict=True, extra="forbid")
 
-    alpha: float | None = None
-    beta: float | None = None
-    gamma: float | None = None
-    epsilon: float | None = None
-    delta_px: int | None = None
-    grid: Grid | None = None
-    nu_bar_variant: NuBarVariant | None = None
-    t_min_steps: int | None = None
-    t_max_steps: int | None = None
-    decimation: int | None = None
-    locator: LocatorMethod | None = None
+    alpha: Alpha = _keep()
+    beta: Beta = _keep()
+    gamma: Gamma = _keep()
+    epsilon: Epsilon = _keep()
+    delta_px: DeltaPx = _keep()
+    grid: GridField = _keep()
+    nu_bar_variant: NuBarVariantField = _keep()
+    t_min_steps: TMinSteps = _keep()
+    t_max_steps: TMaxSteps = _keep()
+    decimation: Decimation = _keep()
+    locator: LocatorField = _keep()
 
     @field_validator("*", mode="before")
     @classmethod
@@ -78,17 +115,66 @@ class ParamsPatch(BaseModel):
         return _reject_null(value)
 
 
+def _the_seven(names: list[str]) -> list[str]:
+    if sorted(names) != sorted(CONTROLLER_NAMES):
+        raise ValueError(
+            "available is read-only: leave it out, or send the seven names as "
+            "GET /controller returns them"
+        )
+    return names
+
+
+ControllerList = Annotated[
+    list[ControllerName],
+    Field(min_length=len(CONTROLLER_NAMES), max_length=len(CONTROLLER_NAMES)),
+    AfterValidator(_the_seven),
+]
+
+
 class ControllerChoice(BaseModel):
-    """Body of PUT /controller."""
+    """Body of PUT /controller: ``{"name": …}``, or the body GET /controller returned with
+    ``active`` changed (exactly one of ``name`` and ``active``)."""
 
-    model_config = ConfigDict(strict=True, extra="forbid")
+    model_config = ConfigDict(
+        strict=True,
+        extra="forbid",
+        json_schema_extra={"oneOf": [{"required": ["name"]}, {"required": ["active"]}]},
+    )
 
-    name: ControllerName = Field(description="one of " + ", ".join(CONTROLLER_NAMES))
+    name: ControllerName = _keep("one of " + ", ".join(CONTROLLER_NAMES))
+    active: ControllerName = _keep("the same, as GET /controller names it")
+    available: ControllerList = _keep(
+        "the seven controllers (read-only; may be sent back unchanged)", uniqueItems=True
+    )
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_null(cls, value: Any) -> Any:
+        return _reject_null(value)
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> ControllerChoice:
+        given = [k for k in ("name", "active") if k in self.model_fields_set]
+        if len(given) != 1:
+            raise ValueError(
+                'name the controller once: {"name": …} or {"active": …} (as GET '
+                f"/controller returns it), found {' and '.join(given) or 'neither'}"
+            )
+        return self
+
+    @property
+    def chosen(self) -> ControllerName:
+        return self.name if "name" in self.model_fields_set else self.active
 
 
 class ControllerState(BaseModel):
+    """Body of GET /controller (and of PUT's answer); a valid PUT body as it is."""
+
     active: ControllerName
-    available: list[str] = Field(default_factory=lambda: list(CONTROLLER_NAMES))
+    available: list[ControllerName] = Field(
+        default_factory=lambda: list(get_args(ControllerName)),
+        description="the seven controllers",
+    )
 
 
 class TemplateAccepted(BaseModel):

@@ -9,7 +9,7 @@ picks up on its next step. Nothing here waits for the control loop.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -45,6 +45,18 @@ from alice.vision.camera import Camera, CameraState
 from alice.vision.preprocess import DECIMATION_FACTORS
 
 CENTRE_SETTLE_S = 1.0
+# API parameter name → the learner's (alice.learning.params.LearningParams)
+_LEARNING_NAMES = {
+    "alpha": "alpha",
+    "beta": "beta",
+    "gamma": "gamma",
+    "epsilon": "epsilon",
+    "delta_px": "deadband_px",
+    "grid": "grid",
+    "nu_bar_variant": "nu_variant",
+    "t_min_steps": "t_min",
+    "t_max_steps": "t_max",
+}
 
 
 @dataclass(slots=True)
@@ -307,14 +319,16 @@ class Robot:
 
     # ---------------------------------------------------------------- parameters
     def params(self) -> Params:
+        """The active controller's learning parameters and the shared vision ones, as in
+        use (nothing rounded or capped: the API ranges are the settings' ranges)."""
         p = self.parts
         lp = p.bank.params()
         return Params(
             alpha=lp.alpha,
-            beta=min(lp.beta, 1.0),
+            beta=lp.beta,
             gamma=lp.gamma,
             epsilon=lp.epsilon,
-            delta_px=min(round(lp.deadband_px), 60),
+            delta_px=lp.deadband_px,
             grid=lp.grid,
             nu_bar_variant=lp.nu_variant,
             t_min_steps=lp.t_min,
@@ -323,34 +337,34 @@ class Robot:
             locator=p.target.method,
         )
 
-    def set_params(self, params: Params) -> Params:
+    def set_params(self, params: Params, fields: Collection[str]) -> Params:
+        """Change only ``fields``: learning ones on the active controller, ``decimation`` and
+        ``locator`` for all (``ControlRejectedError`` when the robot cannot take them)."""
         p = self.parts
-        if params.decimation not in DECIMATION_FACTORS:
-            allowed = ", ".join(map(str, DECIMATION_FACTORS))
-            raise ControlRejectedError(f"decimation {params.decimation}: use one of {allowed}")
+        unknown = set(fields) - set(Params.model_fields)
+        if unknown:
+            raise ControlRejectedError(f"unknown parameters {sorted(unknown)}")
         size = p.loop.frame_size_px
-        if size is not None and (size[0] % params.decimation or size[1] % params.decimation):
+        k = params.decimation
+        if "decimation" in fields and size is not None and (size[0] % k or size[1] % k):
+            fits = [str(f) for f in DECIMATION_FACTORS if not size[0] % f and not size[1] % f]
             raise ControlRejectedError(
-                f"decimation {params.decimation} does not divide the {size[0]}×{size[1]} frame"
+                f"decimation {k} does not divide the {size[0]}×{size[1]} camera frame; "
+                f"choose one of {', '.join(fits)}"
             )
+        learning = [name for name in fields if name in _LEARNING_NAMES]
         changes: dict[str, Any] = {
-            "alpha": params.alpha,
-            "beta": params.beta,
-            "gamma": params.gamma,
-            "epsilon": params.epsilon,
-            "deadband_px": float(params.delta_px),
-            "grid": params.grid,
-            "nu_variant": params.nu_bar_variant,
-            "t_min": params.t_min_steps,
-            "t_max": params.t_max_steps,
+            _LEARNING_NAMES[name]: getattr(params, name) for name in learning
         }
         try:
-            p.bank.set_params(changes)
+            if changes:
+                p.bank.set_params(changes)
+            if {"decimation", "locator"} & set(fields):
+                p.target.configure(params.decimation, params.locator)
         except AliceError as exc:
             raise ControlRejectedError(str(exc)) from None
-        if params.decimation != p.target.decimation and size is not None:
-            p.bank.set_image_size(size[0] // params.decimation, size[1] // params.decimation)
-        p.target.configure(params.decimation, params.locator)
+        if "decimation" in fields and size is not None:
+            p.bank.set_image_size(*p.target.processed_size(*size))
         return self.params()
 
     # ---------------------------------------------------------------- target

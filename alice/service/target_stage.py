@@ -41,29 +41,34 @@ class TargetStage:
     def has_template(self) -> bool:
         return self._template is not None
 
-    def _rebuild(self) -> None:
-        if self._template is None:
-            self._locator = None
-            return
-        s = self.settings
-        hysteresis = LostHysteresis(s.lose_below, s.regain_above)
-        locator: Locator
-        if self.method == "grey":
-            locator = GreyLevelLocator(self._template, self.decimation, hysteresis=hysteresis)
-        else:
-            locator = TemplateLocator(
-                self._template,
-                self.decimation,
-                hysteresis=hysteresis,
-                search_radius_px=s.search_radius_px,
-            )
+    def _build(self, template: Template | None, decimation: int, method: LocatorMethod) -> None:
+        """Make the locator for these choices and only then adopt them: a template the
+        decimation cannot take (smaller than one block, fewer than three grey-level cells)
+        is refused with ``ControlRejectedError`` and leaves everything as it was."""
+        locator: Locator | None = None
+        if template is not None:
+            s = self.settings
+            hysteresis = LostHysteresis(s.lose_below, s.regain_above)
+            try:
+                if method == "grey":
+                    locator = GreyLevelLocator(template, decimation, hysteresis=hysteresis)
+                else:
+                    locator = TemplateLocator(
+                        template,
+                        decimation,
+                        hysteresis=hysteresis,
+                        search_radius_px=s.search_radius_px,
+                    )
+            except AliceError as exc:
+                raise ControlRejectedError(str(exc)) from None
+        self._template, self.decimation, self.method = template, decimation, method
         with self._lock:
             self._locator = locator
 
     def set_template_image(self, image: npt.NDArray[np.uint8]) -> None:
         """Track ``image`` (BGR or grey, camera resolution) from the next frame on."""
-        self._template = lock_on(image, Region(0, 0, image.shape[1], image.shape[0]))
-        self._rebuild()
+        template = lock_on(image, Region(0, 0, image.shape[1], image.shape[0]))
+        self._build(template, self.decimation, self.method)
 
     def lock_on_frame(self, frame: Frame | None, region: ApiRegion | None) -> ApiRegion:
         """Cut the template from ``frame`` at ``region`` (default: the centred lock-on box)."""
@@ -76,18 +81,17 @@ class TargetStage:
             else centre_region(w_px, h_px, self.settings.template_w_px, self.settings.template_h_px)
         )
         try:
-            self._template = lock_on(frame.image, r)
+            template = lock_on(frame.image, r)
         except AliceError as exc:
             raise ControlRejectedError(str(exc)) from None
-        self._rebuild()
+        self._build(template, self.decimation, self.method)
         return ApiRegion(x_px=r.x_px, y_px=r.y_px, w_px=r.w_px, h_px=r.h_px)
 
     def configure(self, decimation: int, method: LocatorMethod) -> None:
         """Change decimation and/or locator method (rebuilds the locator)."""
         if (decimation, method) == (self.decimation, self.method):
             return
-        self.decimation, self.method = decimation, method
-        self._rebuild()
+        self._build(self._template, decimation, method)
 
     def locate(self, frame: Frame) -> Target | None:
         """The target in ``frame``, or None without a template."""

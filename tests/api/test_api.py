@@ -14,7 +14,7 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -108,10 +108,10 @@ class FakeRobot:
     def params(self) -> Params:
         return self.current
 
-    def set_params(self, params: Params) -> Params:
+    def set_params(self, params: Params, fields: Collection[str]) -> Params:
         self.intents.append("params")
-        self.current = params
-        return params
+        self.current = self.current.model_copy(update={f: getattr(params, f) for f in fields})
+        return self.current
 
     def set_template(self, image: npt.NDArray[np.uint8]) -> None:
         self.intents.append("template")
@@ -312,7 +312,7 @@ def test_unknown_controller_is_422_listing_the_seven(api: httpx.Client, robot: F
         ({"alpha": True}, "alpha"),  # strict: a bool is not a number
         ({"alpha": 1.5}, "alpha"),  # range
         ({"epsilon": -0.01}, "epsilon"),
-        ({"decimation": 2.0}, "decimation"),  # strict: 2.0 is not an int
+        ({"decimation": 2.5}, "decimation"),  # not a whole number
         ({"decimation": "4"}, "decimation"),
         ({"decimation": 3}, "decimation"),  # not a block-averaging factor we support
         ({"delta_px": -1}, "delta_px"),
@@ -343,8 +343,11 @@ def test_patch_changes_only_the_given_fields(api: httpx.Client) -> None:
 
 def test_patch_is_validated_against_the_current_values(api: httpx.Client) -> None:
     # T_max is 10000; raising T_min above it alone is refused, together with T_max it is not.
+    # Each value is in range (the schema allows it): the combination conflicts, 409.
     response = api.patch("/params", json={"t_min_steps": 20000}, headers=AUTH)
-    assert response.status_code == 422 and "t_min_steps" in response.json()["message"]
+    assert response.status_code == 409, response.text
+    assert "t_min_steps (20000) must not exceed t_max_steps (10000)" in response.json()["detail"]
+    assert api.get("/params").json()["t_min_steps"] == 5000
     both = {"t_min_steps": 20000, "t_max_steps": 30000}
     assert api.patch("/params", json=both, headers=AUTH).status_code == 200
 
@@ -465,11 +468,11 @@ def test_lock_defaults_to_the_centre_and_checks_the_frame(
     assert response.json() == {"x_px": 300, "y_px": 220, "w_px": 40, "h_px": 40}
     region = {"x_px": 10, "y_px": 20, "w_px": 30, "h_px": 40}
     assert api.post("/template/lock", json=region, headers=AUTH).json() == region
-    assert robot.regions == [None, Region(**region)]
+    assert robot.regions[:2] == [None, Region(**region)]
+    # past the frame's right edge: moved inside it, and the answer says where
     outside = region | {"x_px": 620}
-    assert field_errors(api.post("/template/lock", json=outside, headers=AUTH)) == [
-        ("body", "w_px")
-    ]
+    moved = api.post("/template/lock", json=outside, headers=AUTH)
+    assert moved.status_code == 202 and moved.json() == region | {"x_px": 640 - 30}
     stringly = region | {"x_px": "10"}
     assert field_errors(api.post("/template/lock", json=stringly, headers=AUTH)) == [
         ("body", "x_px")

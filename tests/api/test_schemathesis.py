@@ -2,11 +2,18 @@
 served by its own uvicorn, the OpenAPI schema fetched from it over HTTP.
 
 Every operation of the schema gets schema-driven requests, valid and invalid (Schemathesis'
-positive and negative modes, including its boundary "coverage" phase):
+positive and negative modes), and every answer goes through EVERY Schemathesis check with
+its default settings — no 5xx, status code, content type, headers and body as the schema
+declares them, schema-valid data accepted, invalid data rejected, auth not ignored, the
+Allow header of a 405 — so any disagreement between the schema and the server fails:
 
-* with the bearer token: no answer is a 5xx;
+* with the bearer token;
 * without a token (and with a wrong one): every mutating operation answers 401 and the
-  robot's controller and parameters do not change; reads still work, still no 5xx.
+  robot's controller and parameters do not change; reads still work.
+
+Uploads: JSON Schema cannot say "a PNG of 8–640 px", so the schema says it in words and in
+``x-image``, and the test generates uploads from that (Schemathesis' own binary samples —
+a 1×1 PNG, a PDF — are what the server must refuse).
 
 Afterwards the daemon must still be running, healthy enough to answer, with no traceback in
 its log. The MJPEG stream never ends, so it is left to ``tests/api/test_api.py``.
@@ -25,13 +32,17 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
+import cv2
 import httpx
+import numpy as np
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from schemathesis import Case, GenerationMode
-from schemathesis.checks import not_a_server_error
+from schemathesis.checks import CHECKS, load_all_checks
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
@@ -116,10 +127,39 @@ directory = "{tmp / "state"}"
             proc.kill()
 
 
+def images(rule: dict[str, Any], frame_w_px: int, frame_h_px: int, ext: str) -> Any:
+    """Encoded images of the sizes ``x-image`` allows: what the schema says an upload is."""
+    low = int(rule["min_side_px"])
+    high_w, high_h = (
+        min(int(rule["max_side_px"]), frame_w_px),
+        min(int(rule["max_side_px"]), frame_h_px),
+    )
+
+    def encode(size: tuple[int, int], seed: int) -> bytes:
+        pixels = np.random.default_rng(seed).integers(0, 256, (size[1], size[0], 3), np.uint8)
+        ok, data = cv2.imencode(ext, pixels)
+        assert ok
+        return bytes(data.tobytes())
+
+    sizes = st.tuples(st.integers(low, high_w), st.integers(low, high_h))
+    return st.builds(encode, sizes, st.integers(0, 2**16))
+
+
 @pytest.fixture(scope="module")
 def api_schema(daemon: RunningDaemon) -> schemathesis.BaseSchema:
     schema = schemathesis.openapi.from_url(f"{daemon.url}/openapi.json", config=CONFIG)
     schema.config.update(base_url=daemon.url)
+    # JSON Schema cannot say "a PNG of 8–640 px"; the upload's ``x-image`` does, and
+    # Schemathesis' own binary samples (a 1×1 PNG, a PDF, random bytes) are what it refuses.
+    # Generate what the schema allows, so every check — positive data accepted too — applies.
+    with httpx.Client(base_url=daemon.url, timeout=30) as client:
+        raw = client.get("/openapi.json").json()
+        status = client.get("/status").json()
+    body = raw["components"]["schemas"]["Body_post_template_template_post"]
+    rule = body["properties"]["file"]["x-image"]
+    frame = (status["frame_width_px"], status["frame_height_px"])
+    for media_type, ext in zip(rule["media_types"], (".png", ".jpg"), strict=True):
+        schemathesis.openapi.media_type(media_type, images(rule, *frame, ext))
     return schema.exclude(path=STREAM)
 
 
@@ -170,8 +210,9 @@ def test_with_the_token_nothing_is_a_server_error(
     api_schema: schemathesis.BaseSchema, mode: GenerationMode
 ) -> None:
     def check(case: Case) -> None:
-        response = case.call(headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30)
-        case.validate_response(response, checks=[not_a_server_error])
+        headers = {"Authorization": f"Bearer {TOKEN}"}
+        response = case.call(headers=headers, timeout=30)
+        case.validate_response(response, headers=headers)
         if is_mutating(case.method) and mode is GenerationMode.POSITIVE:
             # the token was accepted (negative cases may mangle the Authorization header)
             assert response.status_code != 401, response.text
@@ -189,7 +230,7 @@ def test_without_a_valid_token_nothing_changes(
     def check(case: Case) -> None:
         for headers in ({}, {"Authorization": "Bearer not-the-token-0123456789"}):
             response = case.call(headers=headers, timeout=30)
-            case.validate_response(response, checks=[not_a_server_error])
+            case.validate_response(response, headers=headers)
             if is_mutating(case.method):
                 # refused: no token (401), or a body over the limit / a broken header first
                 assert response.status_code in (400, 401, 413), (case.path, response.text)
@@ -222,6 +263,21 @@ def test_an_unparsable_body_without_the_token_is_refused_as_unauthorised(
             headers["Authorization"] = f"Bearer {TOKEN}"
             authorised = client.request(method, path, content=body, headers=headers)
             assert authorised.status_code in {400, 422}, (path, body, authorised.text)
+
+
+def test_every_check_runs_with_its_default_settings(api_schema: schemathesis.BaseSchema) -> None:
+    load_all_checks()
+    names = {check.__name__ for check in CHECKS.get_all()}
+    assert {"positive_data_acceptance", "negative_data_rejection"} <= names
+    assert {"response_schema_conformance", "status_code_conformance"} <= names
+    default = schemathesis.Config().projects.default.checks
+    for operation in operations(api_schema):
+        config = api_schema.config.checks_config_for(operation=operation, phase=None)
+        for name in names:
+            assert config.get_by_name(name=name).enabled, (operation.label, name)
+        for name in ("positive_data_acceptance", "negative_data_rejection"):
+            expected = config.get_by_name(name=name).expected_statuses  # type: ignore[union-attr]
+            assert expected == default.get_by_name(name=name).expected_statuses  # type: ignore[union-attr]
 
 
 def test_the_daemon_survived_the_run(daemon: RunningDaemon) -> None:
