@@ -26,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 
 import cv2
@@ -117,7 +117,7 @@ class BenchRobot:
     def params(self) -> Params:
         return Params()
 
-    def set_params(self, params: Params) -> Params:
+    def set_params(self, params: Params, fields: Collection[str]) -> Params:
         return params
 
     def set_template(self, image: npt.NDArray[np.uint8]) -> None:
