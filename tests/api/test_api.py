@@ -205,6 +205,7 @@ VALID_REQUESTS: dict[tuple[str, str], tuple[dict[str, Any], int, str | None]] = 
     ("get", "/params"): ({}, 200, None),
     ("get", "/metrics"): ({}, 200, None),
     ("get", "/view"): ({}, 200, None),
+    ("get", "/frame/overlay"): ({}, 200, None),
     ("put", "/controller"): ({"json": {"name": "sarsa"}}, 200, "controller:sarsa"),
     ("patch", "/params"): ({"json": {"alpha": 0.2}}, 200, "params"),
     ("post", "/template"): (
