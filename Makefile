@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-stamp
 SEEDS  ?= 5
 OUT    ?= out/table1
 
-.PHONY: run test lint typecheck pytest table1 sweep bench fuzz soak clean help
+.PHONY: run test lint typecheck contract pytest table1 sweep bench fuzz soak clean help
 
 help:
 	@echo "make run    - start the onboard service in simulation (alice run --sim; Ctrl-C stops it)"
@@ -41,7 +41,12 @@ pytest: $(STAMP)
 	mkdir -p build
 	$(PY) -m pytest --junitxml=build/junit.xml $(PYTEST_ARGS)
 
-test: lint typecheck pytest
+# The published contract (alice/contract/v*/ and the field tables of docs/OPERATIONS.md)
+# against the models; `$(PY) -m alice.contract --write` regenerates both.
+contract: $(STAMP)
+	$(PY) -m alice.contract --check
+
+test: lint typecheck contract pytest
 
 # Every benchmark of docs/BENCHMARKS.md, one after another (about 15 minutes; the servo
 # and service runs are long on purpose). Run one alone with .venv/bin/python benchmarks/<name>.py.

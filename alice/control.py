@@ -104,25 +104,25 @@ class Status(BaseModel):
 
     model_config = ConfigDict(frozen=True)
 
-    controller: ControllerName
+    controller: ControllerName = Field(description="the controller acting")
     episode: int = Field(ge=0, description="index of the running episode")
     episode_steps: int = Field(ge=0, description="steps taken in the running episode")
     steps_total: int = Field(ge=0, description="controller steps since start")
     state: int | None = Field(None, ge=0, le=8, description="grid cell S0..S8")
     action: int | None = Field(None, description="servo steps of the last action (0 = hold)")
-    reward: float | None = None
+    reward: float | None = Field(None, description="reward of the last step")
     offset_x_px: float | None = Field(None, description="target − centre, x right")
     offset_y_px: float | None = Field(None, description="target − centre, y up")
-    target_lost: bool = True
+    target_lost: bool = Field(True, description="the locator has lost the target")
     nu_bar: float = Field(0.0, description="average rough coverage ν̄ in use")
     alpha_eff: float = Field(0.0, description="effective step size α_eff")
-    pan_steps: int | None = None
-    tilt_steps: int | None = None
-    servos_parked: bool = False
-    template_set: bool = False
+    pan_steps: int | None = Field(None, description="pan servo position as last commanded")
+    tilt_steps: int | None = Field(None, description="tilt servo position as last commanded")
+    servos_parked: bool = Field(False, description="parked: not acting until centred")
+    template_set: bool = Field(False, description="the locator has a template")
     frame_width_px: int | None = Field(None, ge=1, description="camera frame width")
     frame_height_px: int | None = Field(None, ge=1, description="camera frame height")
-    uptime_s: float = Field(0.0, ge=0.0)
+    uptime_s: float = Field(0.0, ge=0.0, description="time since the daemon started")
 
 
 class ComponentHealth(BaseModel):
@@ -130,9 +130,9 @@ class ComponentHealth(BaseModel):
 
     model_config = ConfigDict(frozen=True)
 
-    ok: bool
-    detail: str = ""
-    age_s: float | None = None
+    ok: bool = Field(description="the component works")
+    detail: str = Field(default="", description="a short human-readable state")
+    age_s: float | None = Field(default=None, description="age of its newest output; null if none")
 
 
 class Health(BaseModel):
@@ -140,8 +140,10 @@ class Health(BaseModel):
 
     model_config = ConfigDict(frozen=True)
 
-    ok: bool
-    components: dict[str, ComponentHealth] = Field(default_factory=dict)
+    ok: bool = Field(description="false when camera, link or servo is not ok")
+    components: dict[str, ComponentHealth] = Field(
+        default_factory=dict, description="camera, locator, link, servo, coverage, store"
+    )
 
 
 class MetricKind(IntEnum):

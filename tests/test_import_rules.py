@@ -28,9 +28,22 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
         "alice.learning",
         "alice.experiments",
         "alice.control",
+        "alice.contract.build",
     ),
-    "alice.telemetry": ("alice.service", "alice.api", "alice.monitor", "alice.devices"),
-    "alice.api": ("alice.service", "alice.monitor", "alice.telemetry", "alice.devices"),
+    "alice.telemetry": (
+        "alice.service",
+        "alice.api",
+        "alice.monitor",
+        "alice.devices",
+        "alice.contract.build",
+    ),
+    "alice.api": (
+        "alice.service",
+        "alice.monitor",
+        "alice.telemetry",
+        "alice.devices",
+        "alice.contract.build",
+    ),
     "alice.learning": (
         "alice.service",
         "alice.api",
@@ -93,3 +106,12 @@ def test_importing_the_monitor_loads_nothing_of_the_daemon() -> None:
     assert "alice.monitor.cli" in loaded
     allowed = ("alice.monitor", "alice.telemetry", "alice.errors", "alice.config")
     assert [m for m in loaded if m != "alice" and not m.startswith(allowed)] == []
+
+
+def test_the_contract_loader_imports_nothing_of_alice() -> None:
+    """API and publisher both serve the checked-in schemas through ``alice.contract``, so it
+    must stay a leaf; only its generator (``alice.contract.build``) sees the models."""
+    loader = ALICE / "contract" / "__init__.py"
+    assert [m for m in imported_modules(loader) if m.startswith("alice")] == []
+    build = imported_modules(ALICE / "contract" / "build.py")
+    assert not any(m.startswith(("alice.service", "alice.monitor", "alice.devices")) for m in build)

@@ -51,6 +51,7 @@ from alice.api.models import (
     TemplateAccepted,
 )
 from alice.api.template_upload import TemplateRejectedError, decode_template
+from alice.contract import INDEX, documents
 from alice.control import (
     ControlRejectedError,
     Health,
@@ -357,6 +358,27 @@ def _view_routes(
         )
 
 
+def _schema_routes(app: FastAPI) -> None:
+    """The contract: every record's JSON Schema as checked in (``alice.contract``), read once."""
+    docs = documents()
+    kw: dict[str, Any] = {"tags": ["read"], "response_class": Response}
+
+    @app.get("/schemas", **kw)
+    async def schema_index() -> Response:
+        """The records of the contract: schema number, where each is sent, how often."""
+        return Response(docs[INDEX], media_type="application/json")
+
+    @app.get("/schemas/{record}", responses={404: {"model": Problem}}, **kw)
+    async def schema(record: str) -> Response:
+        """One record's JSON Schema (draft 2020-12), e.g. ``StateRecord`` or ``Status``."""
+        raw = docs.get(record) if record != INDEX else None
+        if raw is None:
+            raise HTTPException(
+                404, f"no record {record!r} in the contract; GET /schemas lists them"
+            )
+        return Response(raw, media_type="application/schema+json")
+
+
 DOCS_ASSETS = "/docs-assets"
 
 
@@ -422,6 +444,7 @@ def create_app(
     _target_routes(app, control, settings, guard)
     _motion_routes(app, control, guard)
     _view_routes(app, control, settings, gate=gate, counts=counts, failures=failures)
+    _schema_routes(app)
     _docs_routes(app)
     return app
 

@@ -87,24 +87,30 @@ class ControllerChoice(BaseModel):
 
 
 class ControllerState(BaseModel):
-    active: ControllerName
-    available: list[str] = Field(default_factory=lambda: list(CONTROLLER_NAMES))
+    """The active controller and the ones that can be chosen."""
+
+    active: ControllerName = Field(description="the controller acting")
+    available: list[str] = Field(
+        default_factory=lambda: list(CONTROLLER_NAMES), description="the seven controllers"
+    )
 
 
 class TemplateAccepted(BaseModel):
-    format: str
-    width_px: int
-    height_px: int
+    """An uploaded template the locator now searches for."""
+
+    format: str = Field(description="png or jpeg")
+    width_px: int = Field(description="template width")
+    height_px: int = Field(description="template height")
 
 
 class Ack(BaseModel):
     """An intent was posted; the owning stage carries it out on its next cycle."""
 
-    intent: str
-    accepted: bool = True
+    intent: str = Field(description="end_episode, centre_servos or park_servos")
+    accepted: bool = Field(default=True, description="always true (a refusal is a 409)")
 
 
 class Problem(BaseModel):
     """Error body for 401/409/413/503 answers."""
 
-    detail: str
+    detail: str = Field(description="what went wrong and what to do")

@@ -218,6 +218,7 @@ VALID_REQUESTS: dict[tuple[str, str], tuple[dict[str, Any], int, str | None]] = 
     ("post", "/servos/park"): ({}, 202, "park"),
 }
 STREAM = ("get", "/stream.mjpg")  # exercised by the streaming tests below
+SCHEMAS = {("get", "/schemas"), ("get", "/schemas/{record}")}  # the contract tests below
 
 
 def schema_operations(api: httpx.Client) -> dict[tuple[str, str], dict[str, Any]]:
@@ -233,7 +234,7 @@ def test_every_endpoint_in_the_openapi_schema_is_exercised(
     api: httpx.Client, robot: FakeRobot
 ) -> None:
     operations = schema_operations(api)
-    assert set(operations) == {*VALID_REQUESTS, STREAM}
+    assert set(operations) == {*VALID_REQUESTS, STREAM, *SCHEMAS}
     for (method, path), (kwargs, expected, intent) in VALID_REQUESTS.items():
         robot.intents.clear()
         response = api.request(method.upper(), path, headers=AUTH, **kwargs)
@@ -651,3 +652,59 @@ def test_malformed_uploads_are_4xx(
     response = api.post("/template", content=content, headers=headers)
     assert 400 <= response.status_code < 500, response.text
     assert robot.templates == []
+
+
+# ---------------------------------------------------------------- the contract's schemas
+def contract_validator(api: httpx.Client, record: str) -> Any:
+    import jsonschema
+
+    schema = api.get(f"/schemas/{record}").json()
+    jsonschema.Draft202012Validator.check_schema(schema)
+    return jsonschema.Draft202012Validator(schema)
+
+
+def test_schemas_are_served_as_checked_in(api: httpx.Client) -> None:
+    from alice.contract import CONTRACT_DIR, current_version
+
+    index = api.get("/schemas")
+    assert index.status_code == 200 and index.headers["content-type"] == "application/json"
+    records = index.json()["records"]
+    folder = CONTRACT_DIR / f"v{current_version()}"
+    assert {f"{name}.json" for name in records} | {"index.json"} == {
+        p.name for p in folder.glob("*.json")
+    }
+    for name in records:
+        answer = api.get(f"/schemas/{name}")
+        assert answer.status_code == 200
+        assert answer.headers["content-type"] == "application/schema+json"
+        assert answer.content == (folder / f"{name}.json").read_bytes()
+    for unknown in ("index", "NoSuchRecord", "..%2Findex"):
+        missing = api.get(f"/schemas/{unknown}")
+        assert missing.status_code == 404, unknown
+        contract_validator(api, "Problem").validate(missing.json())
+
+
+def test_every_json_answer_fits_the_schema_its_route_names(
+    api: httpx.Client, robot: FakeRobot
+) -> None:
+    """Each record's ``x-alice.http`` routes answer bodies its JSON Schema accepts."""
+    routes: dict[str, str] = {}
+    for name, entry in api.get("/schemas").json()["records"].items():
+        for route in entry.get("http", []):
+            if entry["sent_by_robot"] and "→" in route:
+                routes[route.split(" →")[0]] = name
+    checked = set()
+    for (method, path), (kwargs, _, _) in VALID_REQUESTS.items():
+        name = routes.get(f"{method.upper()} {path}")
+        if name is None:
+            continue
+        response = api.request(method.upper(), path, headers=AUTH, **kwargs)
+        contract_validator(api, name).validate(response.json())
+        checked.add(name)
+    assert checked == {"Status", "Health", "ControllerState", "Params", "Region"} | {
+        "TemplateAccepted",
+        "Ack",
+    }
+    refused = api.put("/controller", json={"name": "sarsa"})
+    assert refused.status_code == 401
+    contract_validator(api, "Problem").validate(refused.json())
