@@ -16,7 +16,10 @@ or never-opened session are counted in :class:`TelemetryStats` and logged (rate-
 so telemetry degrades before control does. If the session cannot be opened at start (a
 client with no router yet), the daemon runs on and the sink retries with backoff.
 
-Key expressions and payloads are defined once, in :mod:`alice.telemetry.schema`.
+Key expressions and payloads are defined once, in :mod:`alice.telemetry.schema`. The JSON
+Schema of every record (:mod:`alice.contract`) is served on ``alice/<id>/schema/<Record>``:
+put once each time a session opens, and answered by a queryable for as long as it is open,
+so a reader that joins later gets them with ``session.get("alice/<id>/schema/*")``.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from pydantic import ValidationError
 
 from alice.clock import Clock, MonotonicClock
 from alice.config import describe_validation_error
+from alice.contract import documents
 from alice.control import JpegFrame
 from alice.errors import ConfigError, DeviceError
 from alice.telemetry.frames import (
@@ -56,6 +60,7 @@ from alice.telemetry.schema import (
     TelemetryRecord,
     TelemetryStats,
     key_for,
+    schema_key,
 )
 from alice.telemetry.settings import TelemetrySettings
 from alice.telemetry.zenoh_config import open_session
@@ -227,6 +232,7 @@ class ZenohTelemetry:
         self._session_error: str | None = None
         self._publishers: dict[RecordKind, Any] = {}
         self._token: Any = None
+        self._schemas: Any = None  # the queryable answering alice/<id>/schema/*
         self._worker: LatestOnlyWorker[tuple[npt.NDArray[np.uint8], FrameAnnotations]] | None
         self._worker = None
         self._latest: JpegFrame | None = None
@@ -323,19 +329,44 @@ class ZenohTelemetry:
             )
             for kind, (priority, express, encoding) in qos.items()
         }
+        self._schemas = self._serve_schemas(session)
         self._token = session.liveliness().declare_token(key_for(rid, RecordKind.ALIVE))
         self._session, self._session_error = session, None
         self._publishers = publishers
+
+    def _serve_schemas(self, session: Any) -> Any:
+        """Put every JSON Schema once, then answer queries for them (before the token, so
+        a reader that found the robot alive can always get them)."""
+        import zenoh
+
+        json_ = zenoh.Encoding.APPLICATION_JSON
+        docs = {schema_key(self.robot_id, name): raw for name, raw in documents().items()}
+
+        def answer(query: Any) -> None:  # on a Zenoh thread: replies from bytes made at start
+            try:
+                for key, raw in docs.items():
+                    if zenoh.KeyExpr(key).intersects(query.key_expr):
+                        query.reply(key, raw, encoding=json_)
+            except Exception as exc:  # a reply to a vanished querier must not kill the thread
+                self._ledger.fail("put_errors", f"schema reply: {exc}")
+
+        queryable = session.declare_queryable(schema_key(self.robot_id, "*"), answer, complete=True)
+        for key, raw in docs.items():
+            session.put(key, raw, encoding=json_, priority=zenoh.Priority.DATA_LOW)
+        return queryable
 
     def _detach(self) -> None:
         session, self._session = self._session, None
         self._publishers = {}
         token, self._token = self._token, None
+        schemas, self._schemas = self._schemas, None
         if session is None:
             return
         try:
             if token is not None:
                 token.undeclare()
+            if schemas is not None:
+                schemas.undeclare()
         finally:
             session.close()
 

@@ -373,3 +373,41 @@ async def test_null_sink_has_the_same_surface_and_validates() -> None:
         stats = sink.stats()
     assert stats.invalid_records == 1 and stats.frames_offered == 1 and not stats.connected
     assert isinstance(telemetry_sink(TelemetrySettings()), ZenohTelemetry)
+
+
+async def test_the_schemas_answer_a_late_query_and_are_put_once_per_session(
+    port: int, open_viewer: Callable[[], Any]
+) -> None:
+    """Every checked-in JSON Schema is on ``alice/r1/schema/<Record>``: a queryable answers
+    a reader that joins later, and each (re)opened session puts them once."""
+    from alice.contract import documents
+
+    expected = {f"alice/r1/schema/{name}": raw for name, raw in documents().items()}
+    assert "alice/r1/schema/StateRecord" in expected and "alice/r1/schema/index" in expected
+    async with ZenohTelemetry(robot_settings(port)):
+        viewer = open_viewer()
+        replies = await asyncio.to_thread(
+            lambda: list(viewer.get("alice/r1/schema/*", timeout=WAIT_S))
+        )
+        answers = {str(r.ok.key_expr): r.ok for r in replies if r.ok is not None}
+        assert {k: s.payload.to_bytes() for k, s in answers.items()} == expected
+        assert {str(s.encoding) for s in answers.values()} == {"application/json"}
+        one = await asyncio.to_thread(
+            lambda: list(viewer.get("alice/r1/schema/Status", timeout=WAIT_S))
+        )
+        assert [str(r.ok.key_expr) for r in one if r.ok is not None] == ["alice/r1/schema/Status"]
+        # the state stream's subscribers do not see them: one chunk deeper than alice/r1/*
+        got = Received()
+        viewer.declare_subscriber("alice/r1/*", got)
+        assert got.samples == []
+    # a subscriber present when the session opens receives the one put of each
+    got = Received()
+    listener = open_session(ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        listener.declare_subscriber("alice/r1/schema/*", got)
+        connect = ZenohSettings(listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+        async with ZenohTelemetry(TelemetrySettings(robot_id="r1", zenoh=connect)):
+            await until(lambda: len(got.samples) == len(expected))
+        assert {key: raw for key, raw, _, _ in got.samples} == expected
+    finally:
+        listener.close()
