@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import shlex
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -128,7 +129,30 @@ def discover_robots(session: Any, robot: str, wait_s: float) -> list[str]:
         time.sleep(0.2)
 
 
-def _no_robot(session: Any, settings: ZenohSettings, robot: str, wait_s: float) -> NoRobotError:
+def command_for(args: argparse.Namespace, robot: str) -> str:
+    """The ``alice monitor`` command line of ``args`` with ``--robot`` set to ``robot``."""
+    line = ["alice", "monitor", "--robot", robot]
+    if args.mode != "peer":
+        line += ["--mode", args.mode]
+    for endpoint in args.connect or []:
+        line += ["--connect", endpoint]
+    options = (
+        ("--tls-root-ca", args.tls_root_ca),
+        ("--tls-cert", args.tls_cert),
+        ("--tls-key", args.tls_key),
+        ("--user", args.user),
+        ("--password-file", args.password_file),
+    )
+    for flag, value in options:
+        if value is not None:
+            line += [flag, str(value)]
+    return shlex.join(line)
+
+
+def _no_robot(
+    session: Any, settings: ZenohSettings, args: argparse.Namespace, others: list[str]
+) -> NoRobotError:
+    robot, wait_s = args.robot, args.wait
     key = key_for(robot, RecordKind.ALIVE)
     where = ", ".join(settings.connect)
     info = session.info
@@ -136,8 +160,11 @@ def _no_robot(session: Any, settings: ZenohSettings, robot: str, wait_s: float) 
     if linked == 0:
         hint = (
             f"nothing answered at {where}: is `alice run` running there, and does --connect "
-            "match its [telemetry.zenoh] listen endpoint?"
+            "match its [telemetry.zenoh] listen endpoint? (`alice run` prints the exact "
+            "`alice monitor` command for its settings at start, as 'watch it')"
         )
+    elif others:
+        hint = f"alive there: {', '.join(others)}; watch one with `{command_for(args, others[0])}`"
     else:
         hint = (
             f"connected to {linked} Zenoh node(s) at {where}, but none holds {key}; "
@@ -235,7 +262,8 @@ def run(args: argparse.Namespace) -> int:
         stack.callback(session.close)
         ids = discover_robots(session, args.robot, args.wait)
         if not ids:
-            raise _no_robot(session, settings, args.robot, args.wait)
+            others = [] if args.robot == "*" else discover_robots(session, "*", 0.5)
+            raise _no_robot(session, settings, args, others)
         view = MonitorView(_choose_robot(ids, args.robot), ", ".join(settings.connect))
         sink = _Sink(view, recorder, saver)
         if console.is_terminal and not args.once:

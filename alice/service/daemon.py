@@ -13,15 +13,14 @@ runs in a worker thread (OpenCV releases the GIL), ν̄ in a worker process, tab
 thread: nothing slow sits on the loop. systemd gets READY once the devices are up and
 WATCHDOG pings only from servo cycles that kept their deadline.
 
-SIGTERM or SIGINT: stop acting, stop the API, park the servos, save every controller's
-tables, close Zenoh and the devices, exit 0.
+SIGTERM or SIGINT: stop acting, stop the API, park the servos, save the tables of every
+controller that ran (or was loaded at start), close Zenoh and the devices, exit 0.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
 import logging
 import os
 import signal
@@ -29,7 +28,6 @@ import socket
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict
 from typing import TextIO
 
 import cv2
@@ -44,10 +42,11 @@ from alice.messages import Frame, Target
 from alice.service.controller_bank import ControllerBank, FinishedEpisode
 from alice.service.coverage import CoverageOutcome, CoverageUpdater, ProcessCoveragePool
 from alice.service.gc_pauses import GcPauses, freeze_start_up_objects
+from alice.service.health_report import HealthReport
 from alice.service.notify import SystemdNotifier, WatchdogPinger, watchdog_interval_s
 from alice.service.pose_history import PoseHistory
-from alice.service.records import StepTiming, episode_record, health_record, state_record
-from alice.service.robot import LoopState, Robot, RobotParts, percentile
+from alice.service.records import StepTiming, episode_record, state_record
+from alice.service.robot import LoopState, Robot, RobotParts
 from alice.service.settings import AliceSettings
 from alice.service.store import LoadStatus, NpzTableStore
 from alice.service.target_stage import TargetStage
@@ -56,7 +55,7 @@ from alice.servo.protocol import Channel, ParkMode
 from alice.servo.scheduler import CycleReport, ServoScheduler
 from alice.telemetry.frames import FrameAnnotations
 from alice.telemetry.publisher import TelemetrySink, telemetry_sink
-from alice.telemetry.schema import ComponentStatus, HealthRecord
+from alice.telemetry.settings import monitor_command
 from alice.threads import named_executor
 
 log = logging.getLogger(__name__)
@@ -411,40 +410,14 @@ class TaskGraph:
 
     # ------------------------------------------------------------------ health
     async def _health(self) -> None:
+        report = HealthReport(self.robot)
         while self._running:
-            self.telemetry.publish_health(self._health_record())
+            self.telemetry.publish_health(report.record())
             self.notifier.status(
                 f"{self.bank.active}: {self.bank.steps_total} steps, "
                 f"{self.loop_state.episodes_finished} episodes"
             )
             await asyncio.sleep(self.settings.loop.health_period_s)
-
-    def _health_record(self) -> HealthRecord:
-        state = self.loop_state
-        f2c = percentile(state.frame_to_command_ms, 99)
-        control = ComponentStatus(
-            ok=not state.paused,
-            detail="parked" if state.paused else self.bank.active,
-            counters={
-                "steps": float(self.bank.steps_total),
-                "episodes": float(state.episodes_finished),
-                **({"frame_to_command_p99_ms": f2c} if f2c is not None else {}),
-            },
-        )
-        link = self.devices.link.stats
-        counters = {
-            "servo": {k: float(v) for k, v in self.scheduler.stats.snapshot().items()},
-            "link": {k: float(v) for k, v in asdict(link).items() if isinstance(v, int | float)},
-            "coverage": {s.name.lower(): float(n) for s, n in self.updater.counts.items()},
-        }
-        runtime = ComponentStatus(
-            ok=True,
-            detail=f"{gc.get_freeze_count()} objects frozen after start-up",
-            counters=self.gc.counters(),
-        )
-        uptime_s = self.robot.status().uptime_s
-        extra = {"control": control, "runtime": runtime}
-        return health_record(self.clock.now_s(), self.robot.health(), uptime_s, counters, extra)
 
 
 def _say(text: str, out: TextIO) -> None:
@@ -469,7 +442,7 @@ def describe(graph: TaskGraph, settings: AliceSettings) -> str:
     tele = settings.telemetry
     if tele.enabled:
         lines.append(f"  telemetry     Zenoh keys alice/{tele.robot_id}/**")
-        lines.append(f"  watch it      alice monitor --robot {tele.robot_id}")
+        lines.append(f"  watch it      {monitor_command(tele)}")
     lines.append("  stop it       Ctrl-C (or SIGTERM): parks the servos and saves the tables")
     return "\n".join(lines)
 

@@ -62,11 +62,11 @@ class GcPauses:
         while self in gc.callbacks:
             gc.callbacks.remove(self)
 
-    def counters(self) -> dict[str, float]:
+    def counters(self) -> dict[str, int | float]:
         """Flat counters for the health record (``gc0_collections``, ``gc2_max_ms``, …)."""
-        out: dict[str, float] = {}
+        out: dict[str, int | float] = {}
         for generation in GENERATIONS:
-            out[f"gc{generation}_collections"] = float(self.collections.get(generation, 0))
+            out[f"gc{generation}_collections"] = self.collections.get(generation, 0)
             out[f"gc{generation}_max_ms"] = round(self.max_ms.get(generation, 0.0), 3)
         out["gc_total_ms"] = round(self.total_ms, 3)
         return out

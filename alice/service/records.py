@@ -72,7 +72,7 @@ def health_record(
     now_s: float,
     health: Health,
     uptime_s: float,
-    counters: Mapping[str, Mapping[str, float]],
+    counters: Mapping[str, Mapping[str, int | float]],
     extra: Mapping[str, ComponentStatus],
 ) -> HealthRecord:
     """The API's health snapshot plus per-component counters and extra components."""

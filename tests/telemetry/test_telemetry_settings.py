@@ -169,3 +169,56 @@ def test_zenoh_rejects_nothing_we_generate_for_a_router_client(tmp_path: Path) -
     ca = pem(tmp_path, "ca.pem")
     s = ZenohSettings(mode=ZenohMode.CLIENT, connect=["tls/10.0.0.2:7447"], tls_root_ca_path=ca)
     assert isinstance(build_zenoh_config(s), zenoh.Config)
+
+
+def test_the_monitor_command_names_the_endpoint_a_local_monitor_must_connect_to(
+    tmp_path: Path,
+) -> None:
+    import shlex
+
+    from alice.monitor.cli import build_parser
+    from alice.telemetry.settings import monitor_command
+
+    ca = tmp_path / "ca.pem"
+    ca.write_text("x", encoding="utf-8")
+    password = tmp_path / "pw"
+    password.write_text("secret", encoding="utf-8")
+    client = ZenohSettings(
+        mode=ZenohMode.CLIENT,
+        connect=["tls/ground.example:7447"],
+        tls_root_ca_path=ca,
+        username="alice2",
+        password_file=password,
+    )
+    cases = [
+        ("alice monitor --robot r1", ZenohSettings()),
+        ("alice monitor --robot r1", ZenohSettings(listen=["tcp/0.0.0.0:7447"])),
+        (
+            "alice monitor --robot r1 --connect tcp/127.0.0.1:7500",
+            ZenohSettings(listen=["tcp/0.0.0.0:7500", "tcp/192.168.1.20:7501"]),
+        ),
+        (
+            "alice monitor --robot r1 --connect 'tcp/[::1]:7448'",
+            ZenohSettings(listen=["tcp/[::]:7448"]),
+        ),
+        (
+            "alice monitor --robot r1 --connect tcp/192.168.1.20:7447",
+            ZenohSettings(listen=["tcp/192.168.1.20:7447"]),
+        ),
+        (
+            "alice monitor --robot r1 --mode client --connect tls/ground.example:7447 "
+            f"--tls-root-ca {ca} --user alice2 --password-file {password}",
+            client,
+        ),
+        (
+            "alice monitor --robot r1 --connect tcp/10.0.0.2:7447",
+            ZenohSettings(listen=[], connect=["tcp/10.0.0.2:7447"]),
+        ),
+    ]
+    for expected, chosen in cases:
+        command = monitor_command(TelemetrySettings(robot_id="r1", zenoh=chosen))
+        assert command == expected, chosen
+        args = build_parser("alice monitor").parse_args(shlex.split(command)[2:])
+        assert args.robot == "r1"
+    silent = ZenohSettings(listen=[], connect=[])
+    assert "unreachable" in monitor_command(TelemetrySettings(robot_id="r1", zenoh=silent))
