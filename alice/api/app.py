@@ -27,6 +27,7 @@ from typing import Annotated, Any
 import anyio
 import uvicorn
 from fastapi import Body, Depends, FastAPI, File, HTTPException, Request, Response
+from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, StreamingResponse
@@ -51,7 +52,7 @@ from alice.api.models import (
     TemplateAccepted,
 )
 from alice.api.template_upload import TemplateRejectedError, decode_template
-from alice.contract import INDEX, documents
+from alice.contract import INDEX, RECORD_NAME_PATTERN, documents
 from alice.control import (
     ControlRejectedError,
     Health,
@@ -369,7 +370,7 @@ def _schema_routes(app: FastAPI) -> None:
         return Response(docs[INDEX], media_type="application/json")
 
     @app.get("/schemas/{record}", responses={404: {"model": Problem}}, **kw)
-    async def schema(record: str) -> Response:
+    async def schema(record: Annotated[str, PathParam(pattern=RECORD_NAME_PATTERN)]) -> Response:
         """One record's JSON Schema (draft 2020-12), e.g. ``StateRecord`` or ``Status``."""
         raw = docs.get(record) if record != INDEX else None
         if raw is None:

@@ -22,7 +22,8 @@ from typing import Any
 CONTRACT_DIR = Path(__file__).resolve().parent
 INDEX = "index"
 _VERSION_DIR = re.compile(r"^v([1-9][0-9]*)$")
-_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9]*$")
+RECORD_NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9]{0,63}$"  # a record's name: a class name
+_NAME = re.compile(RECORD_NAME_PATTERN)
 
 
 def versions(root: Path = CONTRACT_DIR) -> list[int]:

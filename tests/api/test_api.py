@@ -678,10 +678,12 @@ def test_schemas_are_served_as_checked_in(api: httpx.Client) -> None:
         assert answer.status_code == 200
         assert answer.headers["content-type"] == "application/schema+json"
         assert answer.content == (folder / f"{name}.json").read_bytes()
-    for unknown in ("index", "NoSuchRecord", "..%2Findex"):
+    for unknown in ("index", "NoSuchRecord"):
         missing = api.get(f"/schemas/{unknown}")
         assert missing.status_code == 404, unknown
         contract_validator(api, "Problem").validate(missing.json())
+    for malformed in ("state-record", "9lives", "x" * 65):
+        assert api.get(f"/schemas/{malformed}").status_code == 422, malformed
 
 
 def test_every_json_answer_fits_the_schema_its_route_names(

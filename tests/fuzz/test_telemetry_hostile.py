@@ -1,10 +1,12 @@
 """Hostile telemetry: the monitor's decoders only ever read JSON and JPEG, check schemas, and
 turn anything else into a message that says why, never an exception and never code run.
 
-The robot side has no inbound Zenoh channel at all: it declares publishers and a liveliness
-token, no subscriber and no queryable. A live test puts hostile payloads on every robot key
-and queries them while the robot publishes, and checks that nothing answers and the robot's
-publishing is unaffected.
+The robot side has one inbound Zenoh channel, and it reads nothing: besides its publishers
+and liveliness token it declares no subscriber and one queryable, on ``alice/<id>/schema/*``,
+which answers every query with the checked-in JSON Schema bytes and looks at nothing of the
+query but its key expression. A live test puts hostile payloads on every robot key and sends
+hostile queries while the robot publishes, and checks that only the schema documents answer,
+unchanged, and the robot's publishing is unaffected.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from alice.contract import documents
 from alice.errors import InputFileError
 from alice.monitor.dashboard import MAX_JSON_BYTES, MonitorView, decode_sample
 from alice.monitor.record import message_from_line, read_recording, record_line
@@ -215,9 +218,13 @@ async def test_the_robot_has_no_inbound_channel_and_ignores_hostile_peers(tmp_pa
             for key in ("alice/r1/state", "alice/r1/frame", "alice/r1/alive", "alice/r1/cmd"):
                 for payload in (bomb, deep(200_000), b"\x00" * 100_000, b"import os"):
                     hostile.put(key, payload, attachment=bomb)
-            replies = list(hostile.get("alice/**", timeout=1.0))
-            # no queryable anywhere under alice/: nothing on the robot answers requests
-            assert [r for r in replies if r.ok is not None] == []
+            replies = list(hostile.get("alice/**", payload=bomb, attachment=bomb, timeout=1.0))
+            # the one queryable answers with the checked-in schemas, whatever the query held
+            answers = {str(r.ok.key_expr): r.ok.payload.to_bytes() for r in replies if r.ok}
+            assert answers == {f"alice/r1/schema/{n}": raw for n, raw in documents().items()}
+            for key in ("alice/r1/state", "alice/r1/cmd", "alice/r1/schema/../state"):
+                replies = list(hostile.get(key, payload=bomb, timeout=0.5))
+                assert [r for r in replies if r.ok is not None] == [], key
             assert tel.publish_state(StateRecord(t_s=1.0, controller="sarsa"))
             while not received:
                 assert time.monotonic() < deadline + 10, "robot stopped publishing"
@@ -231,16 +238,22 @@ async def test_the_robot_has_no_inbound_channel_and_ignores_hostile_peers(tmp_pa
 
 
 def test_nothing_in_alice_can_run_what_it_receives() -> None:
-    # The live test above proves today's robot has no inbound channel; this keeps it so:
-    # only the operator's monitor subscribes, and no module deserialises code or objects.
+    # The live test above proves what today's robot answers; this keeps it so: only the
+    # operator's monitor subscribes, only the publisher's schema queryable answers (from
+    # fixed bytes), and no module deserialises code or objects.
     root = Path(__file__).resolve().parents[2] / "alice"
-    subscriber_ok = {root / "service" / "monitor_cli.py"}
+    inbound_ok = {
+        root / "monitor" / "cli.py": {"declare_subscriber"},
+        root / "telemetry" / "publisher.py": {"declare_queryable"},
+    }
     offenders = []
     for path in sorted(root.rglob("*.py")):
         text = path.read_text(encoding="utf-8")
         found = [m.group(0) for m in LOADERS.finditer(text)]
-        if path not in subscriber_ok:
-            found += re.findall(r"declare_subscriber|declare_queryable", text)
+        allowed = inbound_ok.get(path, set())
+        found += [
+            n for n in re.findall(r"declare_subscriber|declare_queryable", text) if n not in allowed
+        ]
         offenders += [f"{path.relative_to(root)}: {n}" for n in found]
     assert offenders == []
     assert "allow_pickle=False" in (root / "service" / "store.py").read_text(encoding="utf-8")
