@@ -11,8 +11,9 @@ from __future__ import annotations
 import gc
 from dataclasses import asdict
 
+from alice.service.metrics import percentile
 from alice.service.records import health_record
-from alice.service.robot import Robot, percentile
+from alice.service.robot import Robot
 from alice.telemetry.schema import ComponentStatus, HealthRecord
 
 Counters = dict[str, int | float]

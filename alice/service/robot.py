@@ -24,7 +24,6 @@ from alice.control import (
     Health,
     JpegFrame,
     Metric,
-    MetricKind,
     Params,
     Region,
     Status,
@@ -35,6 +34,7 @@ from alice.messages import Frame
 from alice.service.controller_bank import ControllerBank
 from alice.service.coverage import CoverageUpdater, ProcessCoveragePool
 from alice.service.gc_pauses import GcPauses
+from alice.service.metrics import robot_metrics
 from alice.service.target_stage import TargetStage
 from alice.servo.limits import us_to_steps
 from alice.servo.protocol import Channel, ParkMode
@@ -66,13 +66,6 @@ class LoopState:
     frame_size_px: tuple[int, int] | None = None
     save_error: str = ""  # why the newest table save failed; "" once one succeeds
     saves_failed: int = 0
-
-
-def percentile(values: Sequence[float], q: float) -> float | None:
-    """Nearest-rank percentile (q in [0, 100]) or None for no values."""
-    if not values:
-        return None
-    return float(np.percentile(np.asarray(values), q, method="inverted_cdf"))
 
 
 @dataclass(slots=True)
@@ -185,85 +178,7 @@ class Robot:
         return Health(ok=all(components[name].ok for name in vital), components=components)
 
     def metrics(self) -> Sequence[Metric]:
-        p = self.parts
-        sched = p.scheduler.stats
-        counter, gauge = MetricKind.COUNTER, MetricKind.GAUGE
-        out = [
-            Metric(
-                "alice_steps_total", "controller steps since start", counter, p.bank.steps_total
-            ),
-            Metric("alice_episodes_total", "episodes finished", counter, p.loop.episodes_finished),
-            Metric("alice_frames_located_total", "frames located", counter, p.loop.frames_located),
-            Metric("alice_servo_cycles_total", "servo cycles run", counter, sched.cycles),
-            Metric(
-                "alice_servo_missed_windows_total",
-                "servo windows missed",
-                counter,
-                sched.missed_windows,
-            ),
-            Metric(
-                "alice_servo_lateness_p99_ms",
-                "servo cycle lateness p99 (recent)",
-                gauge,
-                sched.lateness_percentile_s(99) * 1e3,
-            ),
-            Metric(
-                "alice_link_rx_crc_errors_total",
-                "frames from the PIC rejected by their CRC",
-                counter,
-                p.link.stats.rx_crc_errors,
-            ),
-            Metric(
-                "alice_link_rx_malformed_total",
-                "frames from the PIC with a good CRC but a bad payload",
-                counter,
-                p.link.stats.rx_malformed,
-            ),
-            Metric(
-                "alice_store_save_failures_total",
-                "table saves that failed (disk full, read-only, permissions)",
-                counter,
-                p.loop.saves_failed,
-            ),
-            Metric("alice_nu_bar", "average rough coverage in use", gauge, p.bank.learner.nu_bar),
-            Metric("alice_alpha_eff", "effective step size", gauge, p.bank.learner.alpha_eff),
-            Metric(
-                "alice_coverage_worker_restarts_total",
-                "coverage worker replacements",
-                counter,
-                p.pool.restarts,
-            ),
-        ]
-        for status, n in p.updater.counts.items():
-            out.append(
-                Metric(
-                    "alice_coverage_updates_total",
-                    "coverage updates by outcome",
-                    counter,
-                    n,
-                    {"outcome": status.name.lower()},
-                )
-            )
-        for generation, n in p.gc.collections.items():
-            labels = {"generation": str(generation)}
-            out.append(Metric("alice_gc_collections_total", "GC collections", counter, n, labels))
-            out.append(
-                Metric(
-                    "alice_gc_pause_max_ms",
-                    "longest GC pause (stops the event loop)",
-                    gauge,
-                    p.gc.max_ms[generation],
-                    labels,
-                )
-            )
-        latency = percentile(p.loop.frame_to_command_ms, 99)
-        if latency is not None:
-            out.append(
-                Metric(
-                    "alice_frame_to_command_p99_ms", "capture to servo command p99", gauge, latency
-                )
-            )
-        return out
+        return robot_metrics(self.parts)
 
     def latest_jpeg(self) -> JpegFrame | None:
         return self.parts.telemetry.latest_jpeg()
