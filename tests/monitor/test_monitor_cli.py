@@ -194,6 +194,20 @@ async def test_zenoh_without_a_robot_is_told_apart() -> None:
     assert "no robot answered on alice/r7/alive" in err and "connected to 1 Zenoh node(s)" in err
 
 
+async def test_a_wrong_robot_id_is_told_the_ids_alive_and_the_command_for_one() -> None:
+    port = free_port()
+    async with robot(port):
+        rc, _, err = await monitor(
+            "--connect", f"tcp/127.0.0.1:{port}", "--wait", "0.5", "--robot", "r7"
+        )
+        assert rc == 2
+        command = f"alice monitor --robot r1 --connect tcp/127.0.0.1:{port}"
+        assert "alive there: r1" in err and f"`{command}`" in err
+        rc, out, err = await monitor(*command.split()[2:], "--once")
+    assert rc == 0, err
+    assert "Tracking error" in out
+
+
 def test_replay_renders_a_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from alice.monitor.dashboard import decode_sample
 
