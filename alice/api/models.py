@@ -170,7 +170,7 @@ class ControllerChoice(BaseModel):
 class ControllerState(BaseModel):
     """Body of GET /controller (and of PUT's answer); a valid PUT body as it is."""
 
-    active: ControllerName
+    active: ControllerName = Field(description="the controller acting")
     available: list[ControllerName] = Field(
         default_factory=lambda: list(get_args(ControllerName)),
         description="the seven controllers",
@@ -178,9 +178,11 @@ class ControllerState(BaseModel):
 
 
 class TemplateAccepted(BaseModel):
-    format: str
-    width_px: int
-    height_px: int
+    """An uploaded template the locator now searches for."""
+
+    format: str = Field(description="png or jpeg")
+    width_px: int = Field(description="template width")
+    height_px: int = Field(description="template height")
 
 
 class FrameOverlay(BaseModel):
@@ -198,11 +200,11 @@ class FrameOverlay(BaseModel):
 class Ack(BaseModel):
     """An intent was posted; the owning stage carries it out on its next cycle."""
 
-    intent: str
-    accepted: bool = True
+    intent: str = Field(description="end_episode, centre_servos or park_servos")
+    accepted: bool = Field(default=True, description="always true (a refusal is a 409)")
 
 
 class Problem(BaseModel):
     """Error body for 401/409/413/503 answers."""
 
-    detail: str
+    detail: str = Field(description="what went wrong and what to do")
