@@ -52,7 +52,12 @@ class HealthReport:
         elapsed_s = now_s - self._last_t_s
         fps = (cam.frames - self._last_frames) / elapsed_s if elapsed_s > 0 else 0.0
         self._last_frames, self._last_t_s = cam.frames, now_s
-        return {"frames": cam.frames, "reopens": cam.reopen_count, "fps": round(max(fps, 0.0), 2)}
+        return {
+            "frames": cam.frames,
+            "reopens": cam.reopen_count,
+            "bad_frames": cam.bad_frames,
+            "fps": round(max(fps, 0.0), 2),
+        }
 
     def _control(self) -> ComponentStatus:
         p = self._robot.parts

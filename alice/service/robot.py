@@ -41,7 +41,8 @@ from alice.servo.protocol import Channel, ParkMode
 from alice.servo.scheduler import ServoScheduler
 from alice.servo.serial_link import SerialLink
 from alice.telemetry.publisher import TelemetrySink
-from alice.vision.camera import Camera, CameraState
+from alice.vision.camera import Camera, CameraHealth, CameraState
+from alice.vision.camera_controls import CameraControls
 from alice.vision.preprocess import DECIMATION_FACTORS
 
 CENTRE_SETTLE_S = 1.0
@@ -81,6 +82,14 @@ class LoopState:
     saved_at_s: dict[str, float] = field(default_factory=dict)
     save_errors: dict[str, str] = field(default_factory=dict)
     saves_failed: int = 0
+
+
+def camera_detail(cam: CameraHealth, controls: CameraControls | None) -> str:
+    """State, reopens, bad buffers and what the camera accepted (format, exposure, ...)."""
+    detail = f"{cam.state.name.lower()}, {cam.reopen_count} reopens"
+    if cam.bad_frames:
+        detail += f", {cam.bad_frames} bad buffers skipped"
+    return detail if controls is None else f"{detail}; {controls.summary()}"
 
 
 def store_health(loop: LoopState, now_s: float) -> ComponentHealth:
@@ -189,7 +198,7 @@ class Robot:
         return {
             "camera": ComponentHealth(
                 ok=cam.state == CameraState.OK,
-                detail=f"{cam.state.name.lower()}, {cam.reopen_count} reopens",
+                detail=camera_detail(cam, p.camera.controls()),
                 age_s=cam_age_s,
             ),
             "locator": ComponentHealth(
