@@ -2,13 +2,18 @@
 
 Joins Zenoh as a peer (or a client of a router) that listens nowhere, asks who is alive
 under ``alice/<robot>/alive`` (a liveliness query), then subscribes to ``alice/<id>/*``.
-With ``--replay FILE`` it renders a recording instead, without any network.
+``--fleet`` lists every robot alive instead and opens the one chosen; ``--record`` writes
+MCAP (``.mcap``) or JSON lines; ``--foxglove`` re-serves the telemetry to Foxglove; with
+``--replay FILE`` it plays a recording instead, without any network.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import signal
+import sys
+import threading
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -20,13 +25,17 @@ from rich.live import Live
 
 from alice.config import validate
 from alice.errors import AliceError, ConfigError
-from alice.monitor.dashboard import MonitorMessage, MonitorView, decode_sample, render_dashboard
+from alice.monitor.channels import ReceiveClock
+from alice.monitor.dashboard import MonitorView, render_dashboard
+from alice.monitor.fleet import FleetView, render_fleet
+from alice.monitor.foxglove_live import DEFAULT_PORT as FOXGLOVE_PORT
+from alice.monitor.foxglove_live import FoxgloveLive
+from alice.monitor.mcap_record import McapRecorder, is_mcap, read_mcap
 from alice.monitor.record import FrameSaver, Recorder, read_recording
+from alice.monitor.watch import LineReader, Sink, Subscriptions, fleet_until_chosen, replay, watch
 from alice.telemetry.schema import RecordKind, is_robot_id, key_for, parse_key
 from alice.telemetry.zenoh_config import DEFAULT_LISTEN, ZenohSettings, open_session
 
-DRAIN_PERIOD_S = 0.02
-REFRESH_HZ = 4.0
 DASHBOARD_WIDTH = 120  # when printing to a file or pipe
 
 
@@ -77,9 +86,35 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         "--record",
         type=Path,
         metavar="FILE",
-        help="append every message as JSON lines (frames inline, base64)",
+        help="record every message: FILE.mcap as MCAP (Foxglove), any other name as JSON lines",
     )
-    p.add_argument("--replay", type=Path, metavar="FILE", help="render a recording and exit")
+    p.add_argument(
+        "--replay", type=Path, metavar="FILE", help="play a recording (MCAP or JSON lines)"
+    )
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="replay at X times the recorded speed (default 1; 0 = as fast as it reads)",
+    )
+    p.add_argument(
+        "--foxglove",
+        type=int,
+        nargs="?",
+        const=FOXGLOVE_PORT,
+        metavar="PORT",
+        help=f"serve the telemetry to Foxglove on ws://HOST:PORT (default {FOXGLOVE_PORT})",
+    )
+    p.add_argument(
+        "--foxglove-host",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="address the Foxglove server listens on (default 127.0.0.1)",
+    )
+    p.add_argument(
+        "--fleet", action="store_true", help="list every robot alive; choose one to watch"
+    )
     stop = p.add_mutually_exclusive_group()
     stop.add_argument(
         "--once", action="store_true", help="print one dashboard once state arrives, then exit"
@@ -109,6 +144,12 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ConfigError(f"--wait must be a positive number of seconds, got {args.wait}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration must be a positive number of seconds, got {args.duration}")
+    if not (math.isfinite(args.speed) and args.speed >= 0):
+        raise ConfigError(f"--speed must be 0 (no pacing) or a positive factor, got {args.speed}")
+    if args.foxglove is not None and not 0 <= args.foxglove <= 65535:
+        raise ConfigError(f"--foxglove port must be 0..65535, got {args.foxglove}")
+    if args.replay is not None and args.fleet:
+        raise ConfigError("--fleet watches the network; it does not go with --replay")
 
 
 def discover_robots(session: Any, robot: str, wait_s: float) -> list[str]:
@@ -154,69 +195,139 @@ def _choose_robot(ids: list[str], robot: str) -> str:
     return ids[0]
 
 
-class _Sink:
-    """Everything a received message goes to: the view, the recorder, the frame saver."""
-
-    def __init__(self, view: MonitorView, recorder: Recorder | None, saver: FrameSaver | None):
-        self.view, self.recorder, self.saver = view, recorder, saver
-
-    def take(self, msg: MonitorMessage) -> None:
-        if self.recorder is not None:
-            self.recorder.write(msg)
-        if self.saver is not None and self.saver.save(msg) is not None:
-            self.view.frames_saved = self.saver.saved
-        self.view.apply(msg)
+def _recorder(path: Path | None, robot_id: str, endpoint: str) -> McapRecorder | Recorder | None:
+    if path is None:
+        return None
+    if path.suffix.lower() == ".mcap":
+        return McapRecorder(path, robot_id, endpoint)
+    return Recorder(path)
 
 
-def _drain(handler: Any, alive_handler: Any, sink: _Sink) -> None:
-    import zenoh
-
-    while (sample := alive_handler.try_recv()) is not None:
-        alive = sample.kind == zenoh.SampleKind.PUT
-        sink.take(decode_sample(str(sample.key_expr), b"", None, time.time(), alive=alive))
-    while (sample := handler.try_recv()) is not None:
-        attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
-        payload = sample.payload.to_bytes()
-        sink.take(decode_sample(str(sample.key_expr), payload, attachment, time.time()))
+def _counters(view: MonitorView) -> dict[str, int]:
+    counts = {kind.name.lower(): view.counts[kind] for kind in RecordKind}
+    counts["unreadable"] = view.unreadable
+    return counts
 
 
-def _watch(session: Any, sink: _Sink, args: argparse.Namespace, show: Callable[[], None]) -> None:
-    import zenoh
+def _summary(view: MonitorView, path: Path) -> str:
+    counts = ", ".join(f"{k} {v}" for k, v in _counters(view).items())
+    return f"recorded {path}: {counts}"
 
-    rid = sink.view.robot_id
-    handler = session.declare_subscriber(f"alice/{rid}/*", zenoh.handlers.RingChannel(1024))
-    alive = session.liveliness().declare_subscriber(
-        key_for(rid, RecordKind.ALIVE), zenoh.handlers.RingChannel(16), history=True
-    )
-    start_s = time.monotonic()
-    stop_s = start_s + (args.duration if args.duration is not None else math.inf)
-    if args.once:
-        stop_s = start_s + args.wait
-    next_show_s = start_s
-    try:
-        while time.monotonic() < stop_s:
-            _drain(handler, alive, sink)
-            if args.once and sink.view.state is not None and sink.view.health is not None:
-                break
-            if time.monotonic() >= next_show_s:
-                show()
-                next_show_s += 1.0 / REFRESH_HZ
-            time.sleep(DRAIN_PERIOD_S)
-        _drain(handler, alive, sink)
-    finally:
-        handler.undeclare()
-        alive.undeclare()
+
+def _start(stack: ExitStack, args: argparse.Namespace, console: Console) -> FoxgloveLive | None:
+    if args.foxglove is None:
+        return None
+    live = stack.enter_context(FoxgloveLive(args.foxglove, args.foxglove_host))
+    console.print(f"Foxglove server on {live.url} (Foxglove: Open connection → Foxglove WebSocket)")
+    sys.stderr.write(f"foxglove: {live.url}\n")
+    sys.stderr.flush()
+    return live
+
+
+def _shown(console: Console, stack: ExitStack, render: Callable[[], Any]) -> Callable[[], None]:
+    """A ``show`` callback: a live-updating screen on a terminal, nothing otherwise."""
+    if not console.is_terminal:
+        return lambda: None
+    live = stack.enter_context(Live(console=console, auto_refresh=False, transient=False))
+    return lambda: live.update(render(), refresh=True)
 
 
 def _replay(args: argparse.Namespace, console: Console) -> int:
-    messages = list(read_recording(args.replay))
+    path = args.replay
+    mcap = path.suffix.lower() == ".mcap" or is_mcap(path)
+    messages = list(read_mcap(path) if mcap else read_recording(path))
     ids = sorted({m.robot_id for m in messages if m.robot_id})
     if not ids:
-        raise NoRobotError(f"recording {str(args.replay)!r} holds no robot's messages")
-    view = MonitorView(_choose_robot(ids, args.robot), f"replay of {args.replay}")
-    for msg in messages:
-        view.apply(msg)
-    console.print(render_dashboard(view, view.last_rx_s or time.time()))
+        raise NoRobotError(f"recording {str(path)!r} holds no robot's messages")
+    robot_id = _choose_robot(ids, args.robot)
+    view = MonitorView(robot_id, f"replay of {path}")
+    stop_s = time.monotonic() + (args.duration if args.duration is not None else math.inf)
+    with ExitStack() as stack:
+        live = _start(stack, args, console)
+        sink = Sink(view, live=live)
+        mine = [m for m in messages if m.robot_id == robot_id]
+        show = _shown(console, stack, lambda: render_dashboard(view, view.last_rx_s or 0.0))
+        _interruptible(lambda: replay(mine, sink, args.speed, show, stop_s))
+    if not console.is_terminal:
+        console.print(render_dashboard(view, view.last_rx_s or time.time()))
+    return 0
+
+
+def _stop_s(args: argparse.Namespace) -> float:
+    start_s = time.monotonic()
+    if args.once:
+        return start_s + args.wait
+    return start_s + (args.duration if args.duration is not None else math.inf)
+
+
+def _fleet(session: Any, args: argparse.Namespace, console: Console, endpoint: str) -> str | None:
+    """The fleet list until a robot is chosen (its id) or the time is up (``None``)."""
+    fleet = FleetView(endpoint)
+    clock = ReceiveClock()
+    subs = Subscriptions.declare(session, "*", ("state", "health", "episode"))
+    lines = LineReader()
+    stop_s = _stop_s(args)
+    render = lambda: render_fleet(fleet, clock.now_unix_s(), prompt=True)  # noqa: E731
+    try:
+        with ExitStack() as stack:
+            if console.is_terminal:
+                show = _shown(console, stack, render)
+            else:  # a pipe: one table a second, each headed by "fleet: N alive ..."
+                printed = [0.0]
+
+                def show() -> None:
+                    if time.monotonic() - printed[0] >= 1.0:
+                        printed[0] = time.monotonic()
+                        console.print(render_fleet(fleet, clock.now_unix_s()))
+
+            chosen: list[str | None] = [None]
+
+            def body() -> None:
+                chosen[0] = fleet_until_chosen(
+                    subs, Sink(fleet), clock, stop_s=stop_s, show=show, lines=lines
+                )
+
+            _interruptible(body)
+    finally:
+        subs.undeclare()
+    if chosen[0] is None:
+        console.print(render_fleet(fleet, clock.now_unix_s()))
+    return chosen[0]
+
+
+def _dashboard(
+    session: Any, args: argparse.Namespace, console: Console, robot_id: str, endpoint: str
+) -> int:
+    view = MonitorView(robot_id, endpoint)
+    clock = ReceiveClock()
+    with ExitStack() as stack:
+        recorder = _recorder(args.record, robot_id, endpoint)
+        if recorder is not None:
+            stack.enter_context(recorder)
+        saver = FrameSaver(args.save_frames) if args.save_frames else None
+        sink = Sink(view, recorder, saver, _start(stack, args, console))
+        subs = Subscriptions.declare(session, robot_id, ("*",))
+        stack.callback(subs.undeclare)
+        done = lambda: args.once and view.state is not None and view.health is not None  # noqa: E731
+        with ExitStack() as screen:
+            shown = console.is_terminal and not args.once
+            show = (
+                _shown(console, screen, lambda: render_dashboard(view, time.time()))
+                if shown
+                else lambda: None
+            )
+            _interruptible(
+                lambda: watch(subs, sink, clock, stop_s=_stop_s(args), show=show, done=done)
+            )
+        if not shown:
+            console.print(render_dashboard(view, time.time()))
+        if isinstance(recorder, McapRecorder):
+            recorder.close(_counters(view))
+        if recorder is not None:
+            console.print(_summary(view, args.record))
+    if args.once and view.state is None:
+        console.print(f"robot {view.robot_id} is alive but sent no state in {args.wait:g} s")
+        return 1
     return 0
 
 
@@ -225,35 +336,46 @@ def run(args: argparse.Namespace) -> int:
     console = Console()
     if not console.is_terminal:
         console = Console(width=DASHBOARD_WIDTH)
-    if args.replay is not None:
-        return _replay(args, console)
+    previous = _sigterm_ends_the_watch()
+    try:
+        return _replay(args, console) if args.replay is not None else _network(args, console)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _network(args: argparse.Namespace, console: Console) -> int:
     settings = _settings(args)
+    endpoint = ", ".join(settings.connect)
     with ExitStack() as stack:
-        recorder = stack.enter_context(Recorder(args.record)) if args.record else None
-        saver = FrameSaver(args.save_frames) if args.save_frames else None
         session = open_session(settings)
         stack.callback(session.close)
+        if args.fleet:
+            chosen = _fleet(session, args, console, endpoint)
+            if chosen is None:
+                return 0
+            return _dashboard(session, args, console, chosen, endpoint)
         ids = discover_robots(session, args.robot, args.wait)
         if not ids:
             raise _no_robot(session, settings, args.robot, args.wait)
-        view = MonitorView(_choose_robot(ids, args.robot), ", ".join(settings.connect))
-        sink = _Sink(view, recorder, saver)
-        if console.is_terminal and not args.once:
-            with Live(console=console, auto_refresh=False, transient=False) as live:
-                show = lambda: live.update(render_dashboard(view, time.time()), refresh=True)  # noqa: E731
-                _interruptible(lambda: _watch(session, sink, args, show))
-        else:
-            _interruptible(lambda: _watch(session, sink, args, lambda: None))
-            console.print(render_dashboard(view, time.time()))
-        if args.once and view.state is None:
-            console.print(f"robot {view.robot_id} is alive but sent no state in {args.wait:g} s")
-            return 1
-    return 0
+        return _dashboard(session, args, console, _choose_robot(ids, args.robot), endpoint)
 
 
-def _interruptible(body: Callable[[], None]) -> None:
+def _interruptible(body: Callable[[], Any]) -> None:
     """Ctrl-C ends the watch normally (the recording is closed, the dashboard kept)."""
     try:
         body()
     except KeyboardInterrupt:
         return
+
+
+def _sigterm_ends_the_watch() -> Any:
+    """SIGTERM ends the watch like Ctrl-C, so a recording is finished (MCAP summary).
+    Returns the handler it replaced (``None`` off the main thread: nothing replaced)."""
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, interrupt)

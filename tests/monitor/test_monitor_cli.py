@@ -202,7 +202,7 @@ def test_replay_renders_a_recording(tmp_path: Path, capsys: pytest.CaptureFixtur
         for i, (ex, ey) in enumerate([(6.0, 8.0)] * 10):
             state = StateRecord(t_s=i, controller="sarsa", offset_x_px=ex, offset_y_px=ey)
             rec.write(decode_sample("alice/r5/state", state.to_json_bytes(), None, 10.0 + i))
-    assert main(["monitor", "--replay", str(path)]) == 0
+    assert main(["monitor", "--replay", str(path), "--speed", "0"]) == 0
     out = capsys.readouterr().out
     assert "robot r5 via replay of" in out and "sarsa" in out
     assert re.search(r"RMS \|e\| last 50\s+10\.00 px", out)  # ten samples of |(6, 8)| = 10
