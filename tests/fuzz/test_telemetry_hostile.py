@@ -234,12 +234,12 @@ def test_nothing_in_alice_can_run_what_it_receives() -> None:
     # The live test above proves today's robot has no inbound channel; this keeps it so:
     # only the operator's monitor subscribes, and no module deserialises code or objects.
     root = Path(__file__).resolve().parents[2] / "alice"
-    subscriber_ok = {root / "service" / "monitor_cli.py"}
+    subscriber_ok = root / "monitor"  # the operator's program (it was service/monitor_cli.py)
     offenders = []
     for path in sorted(root.rglob("*.py")):
         text = path.read_text(encoding="utf-8")
         found = [m.group(0) for m in LOADERS.finditer(text)]
-        if path not in subscriber_ok:
+        if not path.is_relative_to(subscriber_ok):
             found += re.findall(r"declare_subscriber|declare_queryable", text)
         offenders += [f"{path.relative_to(root)}: {n}" for n in found]
     assert offenders == []
