@@ -324,7 +324,7 @@ def _dashboard(
         if isinstance(recorder, McapRecorder):
             recorder.close(_counters(view))
         if recorder is not None:
-            console.print(_summary(view, args.record))
+            console.print(_summary(view, args.record), soft_wrap=True, highlight=False)
     if args.once and view.state is None:
         console.print(f"robot {view.robot_id} is alive but sent no state in {args.wait:g} s")
         return 1
