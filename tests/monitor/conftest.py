@@ -86,9 +86,9 @@ class SimRobot:
                 "ALICE_STORE__DIRECTORY": str(tmp / f"state-{robot_id}"),
             }
         )
-        env.update(
-            {f"ALICE_TELEMETRY__ZENOH__{k.upper()}": json.dumps(v) for k, v in zenoh.items()}
-        )
+        for key, value in zenoh.items():
+            text = value if isinstance(value, str) else json.dumps(value)  # lists as JSON
+            env[f"ALICE_TELEMETRY__ZENOH__{key.upper()}"] = text
         env.update(extra)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "alice", "run", "--sim"],
