@@ -99,6 +99,19 @@ class Region(BaseModel):
     h_px: int = Field(ge=4, le=4096, description="height")
 
 
+class EpisodeSummary(BaseModel):
+    """The newest finished episode, as its telemetry record said (for the live view)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    episode: int = Field(ge=0)
+    controller: str
+    length_steps: int = Field(ge=0)
+    rms_error_px: float | None = Field(None, description="RMS tracking error")
+    nu_bar: float = Field(description="ν̄ the episode's ethogram gave")
+    alpha_eff: float = Field(description="α_eff the episode ran with")
+
+
 class Status(BaseModel):
     """A snapshot of the robot for operators; ``None`` means "not known yet"."""
 
@@ -123,6 +136,8 @@ class Status(BaseModel):
     frame_width_px: int | None = Field(None, ge=1, description="camera frame width")
     frame_height_px: int | None = Field(None, ge=1, description="camera frame height")
     uptime_s: float = Field(0.0, ge=0.0)
+    cycle_lateness_ms: float | None = Field(None, description="newest servo cycle's lateness")
+    last_episode: EpisodeSummary | None = Field(None, description="newest finished episode")
 
 
 class ComponentHealth(BaseModel):

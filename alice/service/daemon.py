@@ -37,6 +37,7 @@ import cv2
 from alice.api.access import resolve_token
 from alice.api.app import UvicornApiServer, build_server, create_app
 from alice.clock import MonotonicClock
+from alice.control import EpisodeSummary
 from alice.devices import Devices, open_devices
 from alice.errors import AliceError, DeviceError
 from alice.latest import Latest
@@ -385,7 +386,9 @@ class TaskGraph:
         self._want_save(finished.controller)
 
     def _publish_episode(self, finished: FinishedEpisode, nu_bar: float, note: str) -> None:
-        self.telemetry.publish_episode(episode_record(self.clock.now_s(), finished, nu_bar, note))
+        record = episode_record(self.clock.now_s(), finished, nu_bar, note)
+        self.telemetry.publish_episode(record)
+        self.loop_state.last_episode = EpisodeSummary.model_validate(record.model_dump())
 
     # ------------------------------------------------------------------ persistence
     def _want_save(self, name: str) -> None:

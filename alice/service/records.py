@@ -37,6 +37,7 @@ def state_record(
     """One control step as published on ``alice/<id>/state``."""
     fields = status.model_dump(
         exclude={"servos_parked", "template_set", "frame_width_px", "frame_height_px"}
+        | {"cycle_lateness_ms", "last_episode"}
     )
     return StateRecord(
         **fields,

@@ -21,6 +21,7 @@ from alice.control import (
     ComponentHealth,
     ControllerName,
     ControlRejectedError,
+    EpisodeSummary,
     Health,
     JpegFrame,
     Metric,
@@ -66,6 +67,7 @@ class LoopState:
     frame_size_px: tuple[int, int] | None = None
     save_error: str = ""  # why the newest table save failed; "" once one succeeds
     saves_failed: int = 0
+    last_episode: EpisodeSummary | None = None  # the newest one published
 
 
 def percentile(values: Sequence[float], q: float) -> float | None:
@@ -107,6 +109,7 @@ class Robot:
         learner = bank.learner
         pan, tilt = self.servo_steps()
         w_h = loop.frame_size_px
+        recent = p.scheduler.stats.recent_lateness_s
         return Status(
             controller=bank.active,
             episode=learner.episode_index,
@@ -127,6 +130,8 @@ class Robot:
             frame_width_px=None if w_h is None else w_h[0],
             frame_height_px=None if w_h is None else w_h[1],
             uptime_s=max(0.0, p.clock.now_s() - p.started_s),
+            cycle_lateness_ms=recent[-1] * 1e3 if recent else None,
+            last_episode=loop.last_episode,
         )
 
     def servo_steps(self) -> tuple[int | None, int | None]:
