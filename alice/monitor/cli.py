@@ -10,6 +10,7 @@ MCAP (``.mcap``) or JSON lines; ``--foxglove`` re-serves the telemetry to Foxglo
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import signal
 import sys
@@ -24,7 +25,7 @@ from rich.console import Console
 from rich.live import Live
 
 from alice.config import validate
-from alice.errors import AliceError, ConfigError
+from alice.errors import AliceError, ConfigError, InputFileError
 from alice.monitor.channels import ReceiveClock
 from alice.monitor.dashboard import MonitorView, render_dashboard
 from alice.monitor.fleet import FleetView, render_fleet
@@ -114,6 +115,12 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--fleet", action="store_true", help="list every robot alive; choose one to watch"
+    )
+    p.add_argument(
+        "--foxglove-layout",
+        type=Path,
+        metavar="FILE",
+        help="write the Foxglove layout for --robot (default alice2) to FILE and exit",
     )
     stop = p.add_mutually_exclusive_group()
     stop.add_argument(
@@ -336,12 +343,25 @@ def run(args: argparse.Namespace) -> int:
     console = Console()
     if not console.is_terminal:
         console = Console(width=DASHBOARD_WIDTH)
+    if args.foxglove_layout is not None:
+        return _write_layout(args.foxglove_layout, "alice2" if args.robot == "*" else args.robot)
     previous = _sigterm_ends_the_watch()
     try:
         return _replay(args, console) if args.replay is not None else _network(args, console)
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _write_layout(path: Path, robot_id: str) -> int:
+    from alice.monitor.foxglove_layout import layout_json
+
+    text = json.dumps(json.loads(layout_json(robot_id)), indent=2, ensure_ascii=False) + "\n"
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise InputFileError(f"cannot write the layout to {str(path)!r}: {exc}") from None
+    return 0
 
 
 def _network(args: argparse.Namespace, console: Console) -> int:
