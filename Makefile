@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-stamp
 SEEDS  ?= 5
 OUT    ?= out/table1
 
-.PHONY: run test lint typecheck pytest table1 sweep bench fuzz soak clean help
+.PHONY: run test lint typecheck pytest table1 sweep bench fuzz soak browser clean help
 
 help:
 	@echo "make run    - start the onboard service in simulation (alice run --sim; Ctrl-C stops it)"
@@ -17,6 +17,7 @@ help:
 	@echo "make bench  - run the benchmark scripts (numbers go in docs/BENCHMARKS.md)"
 	@echo "make fuzz   - coverage-guided fuzzers (FUZZ_DECODER_RUNS, FUZZ_LOADER_RUNS, FUZZ_SECONDS)"
 	@echo "make soak   - the simulated robot under load for SOAK_S seconds (default 600; docs/RELIABILITY.md)"
+	@echo "make browser - install headless Chromium (Debian package, needs root) for the /view browser test"
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -72,6 +73,11 @@ SOAK_S ?= 600
 soak: $(STAMP)
 	mkdir -p build
 	$(PY) benchmarks/soak.py --seconds $(SOAK_S) --json build/soak.json
+
+# tests/api/test_view_browser.py drives the system's Chromium through Playwright and fails,
+# saying so, when it is missing. Not part of $(STAMP): it needs root and ~300 MB of packages.
+browser:
+	command -v chromium >/dev/null || (apt-get update -q && apt-get install -y -q chromium)
 
 clean:
 	rm -rf $(VENV) build out .pytest_cache .mypy_cache .ruff_cache
