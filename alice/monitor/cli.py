@@ -225,6 +225,11 @@ def _start(stack: ExitStack, args: argparse.Namespace, console: Console) -> Foxg
     if args.foxglove is None:
         return None
     live = stack.enter_context(FoxgloveLive(args.foxglove, args.foxglove_host))
+    if args.foxglove_host not in ("127.0.0.1", "localhost", "::1"):
+        console.print(
+            f"warning: the Foxglove server on {live.url} has no authentication; anyone who "
+            "reaches that address sees the telemetry"
+        )
     console.print(f"Foxglove server on {live.url} (Foxglove: Open connection → Foxglove WebSocket)")
     sys.stderr.write(f"foxglove: {live.url}\n")
     sys.stderr.flush()

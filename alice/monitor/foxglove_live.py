@@ -19,6 +19,7 @@ oldest message when full, so a slow viewer loses frames, not the monitor.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import struct
 import threading
@@ -81,8 +82,9 @@ class FoxgloveLive:
         self.close()
 
     def close(self) -> None:
-        if self._loop is not None and self._stop is not None and not self._loop.is_closed():
-            self._loop.call_soon_threadsafe(self._stop.set)
+        if self._loop is not None and self._stop is not None:
+            with contextlib.suppress(RuntimeError):  # the loop already ended
+                self._loop.call_soon_threadsafe(self._stop.set)
         if self._thread is not None:
             self._thread.join(5.0)
             self._thread = None
@@ -105,7 +107,11 @@ class FoxgloveLive:
         self._loop = asyncio.get_running_loop()
         self._stop = asyncio.Event()
         async with serve(
-            self._session, self.host, self.requested_port, subprotocols=[Subprotocol(SUBPROTOCOL)]
+            self._session,
+            self.host,
+            self.requested_port,
+            subprotocols=[Subprotocol(SUBPROTOCOL)],
+            compression=None,  # JPEG and short JSON: deflate would cost CPU for nothing
         ) as server:
             self.port = int(next(iter(server.sockets)).getsockname()[1])
             self._started.set()
@@ -117,8 +123,9 @@ class FoxgloveLive:
         if self._loop is None or self._loop.is_closed():
             return
         self._sequence += 1
-        for cm in channel_messages(msg, self._sequence):
-            self._loop.call_soon_threadsafe(self._publish, cm)
+        with contextlib.suppress(RuntimeError):  # the server's loop ended (closing)
+            for cm in channel_messages(msg, self._sequence):
+                self._loop.call_soon_threadsafe(self._publish, cm)
         self.messages += 1
 
     # -- the server's loop --------------------------------------------------------------------
