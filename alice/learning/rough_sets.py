@@ -12,9 +12,10 @@ Two layers:
 Rough coverage of a class by the lower approximation of the acceptable behaviours D is
 ν([x]_B, B_*D) = |[x]_B ∩ B_*D| / |B_*D|. Because the classes partition the objects,
 Σ |[x]_B ∩ S| = |S| for any non-empty S, so the *literal* class average of ν equals
-1 / (number of classes) whenever B_*D ≠ ∅ (and we define ν̄ = 0 when B_*D = ∅). Two variants depend on how good the
-behaviour was: ``OBJECTS`` averages ν over rows instead of classes, and ``INCLUSION``
-averages |[x]_B ∩ B_*D| / |[x]_B| over classes (the share of classes that lie wholly in D).
+1 / (number of classes) whenever B_*D ≠ ∅ (and we define ν̄ = 0 when B_*D = ∅). Two
+variants depend on how good the behaviour was: ``OBJECTS`` averages ν over rows instead
+of classes, and ``INCLUSION`` averages |[x]_B ∩ B_*D| / |[x]_B| over classes (the share of
+classes that lie wholly in D).
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -33,7 +33,6 @@ from alice.learning.ethogram import N_COLUMNS, Column
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 FloatArray = npt.NDArray[np.float64]
-E = TypeVar("E", bound=IntEnum)
 
 
 class EthogramError(AliceError, ValueError):
@@ -67,15 +66,6 @@ class ThresholdMode(IntEnum):
 
 DEFAULT_PROBES: tuple[Probe, ...] = (Probe.STATE, Probe.ACTION, Probe.REWARD)
 STATE_ACTION_PROBES: tuple[Probe, ...] = (Probe.STATE, Probe.ACTION)
-
-
-def parse_enum(kind: type[E], name: str, what: str) -> E:
-    """``"objects"`` → ``CoverageVariant.OBJECTS``; an unknown name is a ``ConfigError``."""
-    try:
-        return kind[name.strip().upper()]
-    except KeyError:
-        allowed = ", ".join(m.name.lower() for m in kind)
-        raise ConfigError(f"{what}: unknown value {name!r}; allowed: {allowed}") from None
 
 
 # --------------------------------------------------------------------------- generic sets

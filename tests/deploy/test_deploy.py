@@ -10,6 +10,7 @@ import tomllib
 from pathlib import Path
 
 from alice.api.access import CREDENTIAL_NAME
+from alice.service.daemon import ExitStatus
 from alice.service.settings import AliceSettings, load_settings
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -90,6 +91,18 @@ def test_unit_is_a_watched_notify_service_that_restarts_on_failure() -> None:
     assert "--config /etc/alice/alice.toml" in one("Service", "ExecStart")
 
 
+def test_restart_policy_sees_the_shutdown_failures() -> None:
+    """A stop that left the servos unparked or a table unsaved exits 9/10/11; the unit must
+    count those as failures: Restart=on-failure (not on-abnormal, which ignores exit codes),
+    and none of them listed as a success or as "do not restart"."""
+    assert one("Service", "Restart") in ("on-failure", "always")
+    codes = {int(s) for s in ExitStatus if s is not ExitStatus.OK}
+    assert codes == {9, 10, 11}
+    for key in ("SuccessExitStatus", "RestartPreventExitStatus"):
+        listed = {word for value in values("Service", key) for word in value.split()}
+        assert not codes & {int(w) for w in listed if w.isdigit()}, (key, listed)
+
+
 def test_unit_hardening() -> None:
     assert one("Service", "ProtectSystem") == "strict"
     assert one("Service", "NoNewPrivileges") == "yes"
@@ -127,8 +140,8 @@ def test_unit_hands_over_the_token_credential_the_api_reads() -> None:
 
 
 RULE_TOKEN = re.compile(r'^([A-Z_]+)(\{[A-Za-z0-9_]+\})?(==|!=|\+=|-=|:=|=)"([^"]*)"$')
-MATCH_KEYS = {"SUBSYSTEM", "KERNEL", "ATTR", "ATTRS", "ENV", "DRIVERS", "SUBSYSTEMS"}
-ASSIGN_KEYS = {"SYMLINK", "GROUP", "MODE", "TAG", "ENV", "OWNER"}
+MATCH_KEYS = {"ACTION", "SUBSYSTEM", "KERNEL", "ATTR", "ATTRS", "ENV", "DRIVERS", "SUBSYSTEMS"}
+ASSIGN_KEYS = {"SYMLINK", "GROUP", "MODE", "TAG", "ENV", "OWNER", "ATTR"}
 
 
 def rules() -> list[list[tuple[str, str, str, str]]]:
@@ -147,6 +160,21 @@ def rules() -> list[list[tuple[str, str, str, str]]]:
             tokens.append((key, attr or "", op, value))
         parsed.append(tokens)
     return parsed
+
+
+def test_udev_sets_the_pic_adapters_ftdi_latency_timer_to_1_ms() -> None:
+    def as_dict(tokens: list[tuple[str, str, str, str]]) -> dict[tuple[str, str, str], str]:
+        return {(k, a, op): v for k, a, op, v in tokens}
+
+    parsed = [as_dict(tokens) for tokens in rules()]
+    (timer,) = [r for r in parsed if ("ATTR", "{latency_timer}", "=") in r]
+    assert timer[("ATTR", "{latency_timer}", "=")] == "1"
+    assert timer[("ACTION", "", "==")] == "add"
+    assert timer[("SUBSYSTEM", "", "==")] == "usb-serial"
+    assert timer[("DRIVERS", "", "==")] == "ftdi_sio"
+    (pic,) = [r for r in parsed if r.get(("SYMLINK", "", "+=")) == "alice-pic"]
+    for attr in ("{idVendor}", "{idProduct}", "{serial}"):  # the same adapter as /dev/alice-pic
+        assert timer[("ATTRS", attr, "==")] == pic[("ATTRS", attr, "==")]
 
 
 def test_udev_rules_parse_and_name_both_devices() -> None:
