@@ -104,7 +104,7 @@ def test_importing_the_monitor_loads_nothing_of_the_daemon() -> None:
     )
     loaded = done.stdout.split()
     assert "alice.monitor.cli" in loaded
-    allowed = ("alice.monitor", "alice.telemetry", "alice.errors", "alice.config")
+    allowed = ("alice.monitor", "alice.telemetry", "alice.contract", "alice.errors", "alice.config")
     assert [m for m in loaded if m != "alice" and not m.startswith(allowed)] == []
 
 

@@ -58,6 +58,7 @@ from alice.contract import INDEX, RECORD_NAME_PATTERN, documents
 from alice.control import (
     ControlRejectedError,
     Health,
+    JpegFrame,
     Metric,
     MetricKind,
     Params,
@@ -362,6 +363,16 @@ async def _mjpeg_parts(
         gate.active -= 1
 
 
+def _overlay(frame: JpegFrame) -> FrameOverlay:
+    return FrameOverlay(
+        seq=frame.seq,
+        overlay_drawn=frame.overlay_drawn,
+        box_px=None if frame.box_px is None else list(frame.box_px),
+        target_lost=frame.target_lost,
+        label=frame.label,
+    )
+
+
 def _view_routes(
     app: FastAPI,
     control: RobotControl,
@@ -386,6 +397,25 @@ def _view_routes(
         return HTMLResponse(page)
 
     @app.get(
+        "/frame.jpg",
+        response_class=Response,
+        responses={
+            200: {"content": {"image/jpeg": {}}, "description": "header X-Alice-Overlay"},
+            404: {"model": Problem, "description": "no frame yet"},
+        },
+        **kw,
+    )
+    async def frame_jpeg() -> Response:
+        """The newest streamed JPEG, with its ``FrameOverlay`` as JSON in the
+        ``X-Alice-Overlay`` header: one answer, so a viewer draws the box of this very frame."""
+        frame = control.latest_jpeg()
+        if frame is None:
+            raise HTTPException(404, "no frame published yet; telemetry frames may be off")
+        overlay = _overlay(frame).model_dump_json()
+        headers = {"X-Alice-Overlay": overlay, "Cache-Control": "no-store"}
+        return Response(frame.data, media_type="image/jpeg", headers=headers)
+
+    @app.get(
         "/frame/overlay",
         responses={404: {"model": Problem, "description": "no frame yet"}},
         **kw,
@@ -399,14 +429,7 @@ def _view_routes(
         frame = control.latest_jpeg()
         if frame is None:
             raise HTTPException(404, "no frame published yet; telemetry frames may be off")
-        box = None if frame.box_px is None else list(frame.box_px)
-        return FrameOverlay(
-            seq=frame.seq,
-            overlay_drawn=frame.overlay_drawn,
-            box_px=box,
-            target_lost=frame.target_lost,
-            label=frame.label,
-        )
+        return _overlay(frame)
 
     @app.get(
         "/stream.mjpg",

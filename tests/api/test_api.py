@@ -206,6 +206,7 @@ VALID_REQUESTS: dict[tuple[str, str], tuple[dict[str, Any], int, str | None]] = 
     ("get", "/metrics"): ({}, 200, None),
     ("get", "/view"): ({}, 200, None),
     ("get", "/frame/overlay"): ({}, 200, None),
+    ("get", "/frame.jpg"): ({}, 200, None),
     ("put", "/controller"): ({"json": {"name": "sarsa"}}, 200, "controller:sarsa"),
     ("patch", "/params"): ({"json": {"alpha": 0.2}}, 200, "params"),
     ("post", "/template"): (
@@ -523,7 +524,7 @@ def test_unknown_paths_and_methods_are_4xx(api: httpx.Client) -> None:
 def test_view_page_and_docs(api: httpx.Client) -> None:
     page = api.get("/view")
     assert page.headers["content-type"].startswith("text/html")
-    assert 'src="stream.mjpg"' in page.text
+    assert 'fetch("frame.jpg"' in page.text  # the view draws each frame with its own box
     assert api.get("/docs").status_code == 200
 
 

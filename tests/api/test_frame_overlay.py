@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import httpx
 from pydantic import SecretStr
 
@@ -29,6 +31,7 @@ def test_the_overlay_of_the_newest_frame_and_404_before_any() -> None:
         url = f"http://127.0.0.1:{server.bound_port}/frame/overlay"
         none_yet = httpx.get(url)
         assert none_yet.status_code == 404 and "no frame" in none_yet.json()["detail"]
+        assert httpx.get(url.replace("/frame/overlay", "/frame.jpg")).status_code == 404
         robot.frame = JpegFrame(
             7, 1.5, b"\xff\xd8\xff\xd9", False, (300.0, 220.0, 40.0, 44.0), False, "sarsa"
         )
@@ -41,6 +44,9 @@ def test_the_overlay_of_the_newest_frame_and_404_before_any() -> None:
             "target_lost": False,
             "label": "sarsa",
         }
+        jpeg = httpx.get(url.replace("/frame/overlay", "/frame.jpg"))
+        assert jpeg.headers["content-type"] == "image/jpeg" and jpeg.content == b"\xff\xd8\xff\xd9"
+        assert json.loads(jpeg.headers["x-alice-overlay"]) == got.json()  # the same frame's box
         robot.frame = JpegFrame(8, 1.6, b"\xff\xd8\xff\xd9", True, None, True, "")
         assert httpx.get(url).json()["box_px"] is None
     finally:
