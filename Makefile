@@ -47,7 +47,7 @@ pytest: $(STAMP)
 contract: $(STAMP)
 	$(PY) -m alice.contract --check
 
-test: lint typecheck contract pytest
+test: lint typecheck contract browser pytest
 
 # Every benchmark of docs/BENCHMARKS.md, one after another (about 15 minutes; the servo
 # and service runs are long on purpose). Run one alone with .venv/bin/python benchmarks/<name>.py.
@@ -82,7 +82,7 @@ soak: $(STAMP)
 # tests/api/test_view_browser.py drives the system's Chromium through Playwright and fails,
 # saying so, when it is missing. Not part of $(STAMP): it needs root and ~300 MB of packages.
 browser:
-	command -v chromium >/dev/null || (apt-get update -q && apt-get install -y -q chromium)
+	command -v chromium >/dev/null || { [ "$$(id -u)" = 0 ] || { echo "make browser: the /view test needs Chromium; run 'sudo make browser' once"; exit 1; }; apt-get update -q && apt-get install -y -q chromium; }
 
 clean:
 	rm -rf $(VENV) build out .pytest_cache .mypy_cache .ruff_cache
