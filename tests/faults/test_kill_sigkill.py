@@ -10,11 +10,15 @@ virtual PIC process serves every run. After each kill:
 - what is lost is at most one episode: the steps the service had taken (read from the API
   just before the kill, on top of what was saved when the run started) exceed the saved
   steps by no more than T_max plus a slack for the coverage update and the fsync;
-- the next run loads the file (its log says so) and goes on from it.
+- the next run loads the file (its log says so) and goes on from it;
+- at least one of the mid-save kills really interrupted a save (its temporary file is left
+  behind: it landed between mkstemp and rename), so the claim above covers that moment too.
 
 Of every five kills two land at a random moment of the run, two the instant a save's
-temporary file appears (in the middle of the save), one during the start-up (while the
-tables load).
+temporary file appears (in the middle of the save: the test polls for it without sleeping,
+and a save's write and two fsyncs take milliseconds), one during the start-up (while the
+tables load). Not every mid-save kill lands in time; twenty attempts make at least one
+certain in practice, and the test fails if none did.
 
 ``ALICE_FAULT_KILLS`` sets the number of kills (default 50).
 """
@@ -48,7 +52,9 @@ MOMENTS = (
     "random",
     "mid-save",
     "start-up",
-)  # 1 s of steps: coverage round trip + save thread + fsync on a busy VM
+)
+# a save follows every episode end (every 0.1-0.3 s); a loaded machine may hold one back
+SAVE_TIMEOUT_S = 15.0
 
 
 def took_steps(service: AliceService, steps: int) -> bool:
@@ -56,12 +62,20 @@ def took_steps(service: AliceService, steps: int) -> bool:
 
 
 def wait_for_a_save(directory: Path, timeout_s: float) -> None:
-    """Return as soon as a save's temporary file exists (or after ``timeout_s``)."""
+    """Return the instant a save's temporary file exists; AssertionError after ``timeout_s``.
+
+    Polls without sleeping: a save (write, fsync, rename, directory fsync) lasts a few ms on
+    this disk, and the kill that follows must land inside it."""
     deadline_s = time.monotonic() + timeout_s
     while time.monotonic() < deadline_s:
         if any(name.endswith(".tmp") for name in os.listdir(directory)):
             return
-        time.sleep(0.0005)
+    raise AssertionError(f"no save started within {timeout_s:g} s (no temporary file appeared)")
+
+
+def interrupted(directory: Path) -> bool:
+    """Whether the kill left a save's temporary file behind (it landed mid-save)."""
+    return any(p.name.startswith(f".{CONTROLLER}") for p in directory.iterdir())
 
 
 def saved(store: NpzTableStore) -> LearnedTables | None:
@@ -89,7 +103,7 @@ def test_sigkill_at_random_moments_never_loses_saved_tables(
     store_dir.mkdir()
     store = NpzTableStore(store_dir)
     before = saved(store)
-    interrupted_saves = 0
+    interrupted_saves = mid_save_kills = 0
     worst_lost_steps = 0
     for kill in range(KILLS):
         moment = MOMENTS[kill % len(MOMENTS)]
@@ -106,10 +120,11 @@ def test_sigkill_at_random_moments_never_loses_saved_tables(
             time.sleep(rng.uniform(0.0, 0.4))
             status = service.status()
             if moment == "mid-save":
-                wait_for_a_save(store_dir, 3.0)
+                mid_save_kills += 1
+                wait_for_a_save(store_dir, SAVE_TIMEOUT_S)
         service.kill()
 
-        interrupted_saves += any(p.name.startswith(f".{CONTROLLER}") for p in store_dir.iterdir())
+        interrupted_saves += interrupted(store_dir)
         after = saved(store)
         assert not list(store_dir.glob("*.corrupt-*")), f"kill {kill}: a file was moved aside"
         base_steps = 0 if before is None else before.steps
@@ -129,9 +144,14 @@ def test_sigkill_at_random_moments_never_loses_saved_tables(
             )
             assert after.episodes >= base_episodes + status["episode"] - 1, f"kill {kill}"
         before = after
-    assert before is not None and before.episodes >= KILLS // 2, "too few episodes to mean much"
-    print(
-        f"{KILLS} kills: {before.episodes} episodes and "
-        f"{before.steps} steps saved in the end, {interrupted_saves} kills interrupted a save, "
-        f"at most {worst_lost_steps} steps lost (bound {T_MAX_STEPS + SLACK_STEPS})"
+    summary = (
+        f"{KILLS} kills: {before.episodes if before else 0} episodes and "
+        f"{before.steps if before else 0} steps saved in the end, {interrupted_saves} of "
+        f"{mid_save_kills} mid-save kills interrupted a save, at most {worst_lost_steps} steps "
+        f"lost (bound {T_MAX_STEPS + SLACK_STEPS})"
     )
+    print(summary)
+    assert before is not None and before.episodes >= KILLS // 2, "too few episodes to mean much"
+    # what this test promises: kills really landed between mkstemp and rename, and the store
+    # loaded after every one of them (checked above, kill by kill)
+    assert interrupted_saves >= 1, f"no kill landed during a save: {summary}"
