@@ -53,7 +53,9 @@ SLOW_SUBSCRIBER = textwrap.dedent(
     cfg.insert_json5("connect/endpoints", '["tcp/127.0.0.1:%s"]' % sys.argv[1])
     cfg.insert_json5("listen/endpoints", "[]")
     cfg.insert_json5("scouting/multicast/enabled", "false")
+    received = open(sys.argv[3], "a", buffering=1)  # one line per sample it got
     def slow(sample):
+        received.write(str(sample.key_expr) + "\\n")
         time.sleep(0.2)  # a subscriber that takes 200 ms per sample (state comes at 50 Hz)
     with zenoh.open(cfg) as s:
         s.declare_subscriber("alice/%s/**" % sys.argv[2], slow)
@@ -72,6 +74,12 @@ def start_script(tmp_path: Path, name: str, source: str, *args: str) -> subproce
     line = proc.stdout.readline()  # blocks until the session is open
     assert line.strip() == "ready", f"{name} did not start"
     return proc
+
+
+def slow_received(path: Path) -> list[str]:
+    """The keys of the samples the slow subscriber has taken so far (complete lines)."""
+    text = path.read_text(encoding="utf-8") if path.exists() else ""
+    return [line[:-1] for line in text.splitlines(keepends=True) if line.endswith("\n")]
 
 
 def kill(proc: subprocess.Popen[str]) -> None:
@@ -190,10 +198,20 @@ def test_slow_subscriber_and_peer_gone(alice_service: ServiceFactory, tmp_path: 
     endpoint = f"tcp/127.0.0.1:{port}"
     service = alice_service(overrides=telemetry_config(listen=[endpoint]))
     baseline = pace(service, WINDOW_S)
-    slow = start_script(tmp_path, "slow-subscriber", SLOW_SUBSCRIBER, str(port), ROBOT)
+    received = tmp_path / "slow-subscriber-received.txt"
+    slow = start_script(
+        tmp_path, "slow-subscriber", SLOW_SUBSCRIBER, str(port), ROBOT, str(received)
+    )
     try:
         during = pace(service, WINDOW_S)
         assert_unaffected("slow subscriber", baseline, during)
+        # the slow subscriber was really there and receiving (at its own pace) meanwhile
+        got = wait_until(
+            lambda: [k for k in slow_received(received) if k == f"alice/{ROBOT}/state"],
+            20,
+            "the slow subscriber to receive state records",
+        )
+        print(f"slow subscriber: {len(got)} state records received")
         kill(slow)  # the peer vanishes without closing its session
         after = pace(service, WINDOW_S)
         assert_unaffected("peer gone", baseline, after)
