@@ -104,6 +104,9 @@ def decode_sample(
         return MonitorMessage(None, key, "", rx_unix_s, payload, attachment, error="unknown key")
     robot_id, kind = parsed
     if kind is RecordKind.ALIVE:
+        if alive is None:  # a put on the key, not the robot's liveliness token
+            reason = "a sample put on the liveliness key (the robot only declares a token there)"
+            return MonitorMessage(kind, key, robot_id, rx_unix_s, payload, attachment, error=reason)
         return MonitorMessage(kind, key, robot_id, rx_unix_s, alive=alive)
     try:
         record = _parse_record(kind, payload, attachment)

@@ -41,7 +41,7 @@ def _json_or_none(data: bytes | None) -> Any:
 def record_line(msg: MonitorMessage) -> str:
     """The JSON line for one message (see the module docstring)."""
     line: dict[str, Any] = {"rx_unix_s": msg.rx_unix_s, "key": msg.key}
-    if msg.kind is RecordKind.ALIVE:
+    if msg.kind is RecordKind.ALIVE and msg.alive is not None:  # (a put there is a payload)
         line["alive"] = msg.alive
     elif msg.kind is RecordKind.FRAME:
         attachment = _json_or_none(msg.attachment)

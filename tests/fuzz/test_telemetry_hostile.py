@@ -92,7 +92,8 @@ keys = st.one_of(
 def assert_decodes_safely(key: str, payload: bytes, attachment: bytes | None) -> None:
     msg = decode_sample(key, payload, attachment, 1.0)
     # exactly one of: a record, a liveliness change, or a reason it could not be read
-    assert (msg.record is not None) + (msg.alive is not None) + (msg.error is not None) <= 1
+    outcomes = (msg.record is not None) + (msg.alive is not None) + (msg.error is not None)
+    assert outcomes == 1, msg
     if msg.kind is not None and msg.kind is not RecordKind.ALIVE:
         assert (msg.record is None) != (msg.error is None), msg
     if msg.record is not None:
@@ -234,7 +235,7 @@ def test_nothing_in_alice_can_run_what_it_receives() -> None:
     # The live test above proves today's robot has no inbound channel; this keeps it so:
     # only the operator's monitor subscribes, and no module deserialises code or objects.
     root = Path(__file__).resolve().parents[2] / "alice"
-    subscriber_ok = {root / "service" / "monitor_cli.py"}
+    subscriber_ok = {root / "monitor" / "cli.py"}
     offenders = []
     for path in sorted(root.rglob("*.py")):
         text = path.read_text(encoding="utf-8")
@@ -259,3 +260,18 @@ def test_nothing_in_alice_can_run_what_it_receives() -> None:
 )
 def test_the_source_check_catches_loaders_only(line: str, caught: bool) -> None:
     assert bool(LOADERS.search(line)) is caught
+
+
+def test_a_put_on_the_liveliness_key_is_unreadable_and_changes_nothing() -> None:
+    # Found by asserting "exactly one of" exactly: a plain put on alice/<id>/alive (which the
+    # data subscriber alice/<id>/* also matches) decoded to no record, no liveliness and no
+    # reason, blanked the view's liveliness and was recorded as "alive": null (read back as
+    # the robot leaving).
+    view = MonitorView("r1", "test")
+    view.apply(decode_sample("alice/r1/alive", b"", None, 1.0, alive=True))
+    msg = decode_sample("alice/r1/alive", b"gone", None, 2.0)
+    assert msg.record is None and msg.alive is None and msg.error is not None
+    view.apply(msg)
+    assert view.alive is True and view.unreadable == 1
+    again = message_from_line(json.loads(record_line(msg)))
+    assert again.alive is None and again.error is not None and again.payload == b"gone"
