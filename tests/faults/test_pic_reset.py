@@ -57,40 +57,40 @@ def test_pic_reset_mid_run_is_detected_and_limits_resent(
 
     reset_at_s = time.monotonic()
     pic.command("reset")
-    resumed = wait_until(
+    wait_until(
         lambda: [
             r
             for r in pic.trace()
-            if r["t_s"] > reset_at_s
-            and r["resets"] == resets_before + 1
-            and r["applied"]
-            and configured_and_driven(r)
+            if r["t_s"] > reset_at_s and r["resets"] == resets_before + 1 and r["applied"]
         ],
         10,
-        "limits re-sent and commands applied after the reset",
+        "commands applied after the reset",
     )
-    records = pic.trace()
-    resume_s = resumed[0]["t_s"] - reset_at_s
-
     # detected: the daemon logs the latched fault and restarts the session
     wait_until(lambda: "restarting the session" in service.logs(10**9), 5, "the log line")
-    # nothing was applied under the PIC's default limits: every sample after the reset with
-    # commands applied shows the host's settings back. (The first sample with the new reset
-    # count is left out: the frames it lists may have been applied just before the reset.)
-    after_reset = [r for r in records if r["resets"] > resets_before]
-    for record in after_reset[1:]:
-        if record["applied"]:
-            assert configured_and_driven(record), record
-
-    # no jump across the reset (the PIC keeps the positions; the host resyncs to them)
-    max_slew_us = [lim[3] for lim in CONFIGURED]
-    around = [r for r in records if r["t_s"] > reset_at_s - 1.0]
-    assert not slew_violations(applied_frames(around), max_slew_us)
 
     # control resumes
     steps = service.status()["steps_total"]
     wait_until(lambda: service.status()["steps_total"] > steps + 20, 20, "control steps")
     assert service.health()["components"]["link"]["ok"]
+    records = pic.trace()
+
+    # nothing was applied under the PIC's default limits: every sample after the reset with
+    # commands applied shows the host's settings back. (The first sample with the new reset
+    # count is left out: the frames it lists may have been applied just before the reset.)
+    after_reset = [r for r in records if r["resets"] > resets_before]
+    driven_after = [r for r in after_reset[1:] if r["applied"]]
+    # 20 control steps later the PIC has applied commands for a while: the check has
+    # samples to look at (≥ 5 of the trace's 10 ms samples)
+    assert len(driven_after) >= 5, f"only {len(driven_after)} samples with commands applied"
+    for record in driven_after:
+        assert configured_and_driven(record), record
+    resume_s = driven_after[0]["t_s"] - reset_at_s
+
+    # no jump across the reset (the PIC keeps the positions; the host resyncs to them)
+    max_slew_us = [lim[3] for lim in CONFIGURED]
+    around = [r for r in records if r["t_s"] > reset_at_s - 1.0]
+    assert not slew_violations(applied_frames(around), max_slew_us)
 
     # nothing saved is lost
     steps_at_stop = service.status()["steps_total"]
