@@ -66,12 +66,19 @@ def test_the_pause_is_measured_on_the_given_clock() -> None:
 
 def test_freezing_moves_the_survivors_out_of_the_collectors_reach() -> None:
     keep = [[i] for i in range(10_000)]  # 10 000 tracked objects that survive
+    pauses = GcPauses()  # installed last: it sees only the call's own collection
+    pauses.install()
     try:
         took_ms, frozen = freeze_start_up_objects()
+        pauses.uninstall()
         assert frozen >= len(keep) and frozen == gc.get_freeze_count()
-        assert took_ms >= 0.0
+        # the time reported covers the full collection it ran (timed by the GC callback on
+        # the same clock, inside the call): not a figure taken before or after the work
+        assert pauses.collections[2] == 1
+        assert took_ms >= pauses.max_ms[2] > 0.0
         assert gc.is_tracked(keep[0])
         assert not any(obj is keep for obj in gc.get_objects(2))  # frozen, not in gen 2
     finally:
+        pauses.uninstall()
         gc.unfreeze()
     assert gc.get_freeze_count() == 0
