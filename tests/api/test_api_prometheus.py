@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -59,14 +60,23 @@ def test_nothing_renders_as_empty_text() -> None:
 
 
 @pytest.mark.parametrize(
-    "bad",
+    ("bad", "why"),
     [
-        [Metric("bad-name", "h", MetricKind.GAUGE, 1)],
-        [Metric("ok", "h", MetricKind.GAUGE, 1, {"bad-label": "x"})],
-        [Metric("ok", "h", MetricKind.GAUGE, 1, {"__reserved": "x"})],
-        [Metric("ok", "h", MetricKind.GAUGE, 1), Metric("ok", "h", MetricKind.COUNTER, 1)],
+        ([Metric("bad-name", "h", MetricKind.GAUGE, 1)], "invalid metric name 'bad-name'"),
+        (
+            [Metric("ok", "h", MetricKind.GAUGE, 1, {"bad-label": "x"})],
+            "metric ok: invalid label name 'bad-label'",
+        ),
+        (
+            [Metric("ok", "h", MetricKind.GAUGE, 1, {"__reserved": "x"})],
+            "metric ok: invalid label name '__reserved'",
+        ),
+        (
+            [Metric("ok", "h", MetricKind.GAUGE, 1), Metric("ok", "h", MetricKind.COUNTER, 1)],
+            "metric ok: samples disagree on help or type",
+        ),
     ],
 )
-def test_invalid_input_is_refused(bad: list[Metric]) -> None:
-    with pytest.raises(ValueError):
+def test_invalid_input_is_refused(bad: list[Metric], why: str) -> None:
+    with pytest.raises(ValueError, match=re.escape(why)):
         render(bad)

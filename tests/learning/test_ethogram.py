@@ -131,16 +131,16 @@ def test_capacity_for_each_policy() -> None:
 
 
 @pytest.mark.parametrize(
-    "make",
+    ("make", "why"),
     [
-        lambda: EveryK(0),
-        lambda: Bernoulli(1.5),
-        lambda: Bernoulli(-0.1),
-        lambda: FirstN(0),
-        lambda: BatchEthogram(0, 10),
-        lambda: BatchEthogram(1, 0),
+        (lambda: EveryK(0), r"every-k sampling: k must be >= 1 \(got 0\)"),
+        (lambda: Bernoulli(1.5), r"Bernoulli sampling: p must be in \[0, 1\] \(got 1.5\)"),
+        (lambda: Bernoulli(-0.1), r"Bernoulli sampling: p must be in \[0, 1\] \(got -0.1\)"),
+        (lambda: FirstN(0), r"first-N sampling: n must be >= 1 \(got 0\)"),
+        (lambda: BatchEthogram(0, 10), r"ethogram batch must be >= 1 \(got 0\)"),
+        (lambda: BatchEthogram(1, 0), r"ethogram capacity must be >= 1 row \(got 0\)"),
     ],
 )
-def test_bad_settings_are_config_errors(make: object) -> None:
-    with pytest.raises(ConfigError):
+def test_bad_settings_are_config_errors(make: object, why: str) -> None:
+    with pytest.raises(ConfigError, match=why):
         make()  # type: ignore[operator]

@@ -79,9 +79,11 @@ def test_tables_round_trip_and_bad_tables_are_refused() -> None:
     b = OnlineLearner("actor_critic", seed=2)
     b.load_tables(saved)
     assert all(np.array_equal(b.tables()[k], saved[k]) for k in saved)
-    with pytest.raises(TableError):
+    with pytest.raises(
+        TableError, match=r"table 'p' must have shape \(1, 9, 11\), got \(1, 9, 5\)"
+    ):
         b.load_tables({"v": saved["v"], "p": saved["p"][:, :5]})
-    with pytest.raises(TableError):
+    with pytest.raises(TableError, match="table 'v' is not numeric"):
         b.load_tables({"v": ["x"] * 9, "p": saved["p"]})
 
 

@@ -165,5 +165,5 @@ def test_pinger_pings_at_the_interval_only_while_on_time(
 def test_pinger_is_off_without_a_watchdog_or_socket() -> None:
     assert not WatchdogPinger(SystemdNotifier("/nonexistent.sock"), None).tick(0.0, True)
     assert not WatchdogPinger(SystemdNotifier(None), 1.0).tick(0.0, True)
-    with pytest.raises(ConfigError):
+    with pytest.raises(ConfigError, match=r"watchdog interval must be > 0 s, found 0\.0"):
         WatchdogPinger(SystemdNotifier(None), 0.0)
