@@ -1,6 +1,7 @@
 """Fault row: the camera freezes (same frame), stalls, or disappears.
 
-Expected: detected within 200 ms (asserted with a generous bound on this shared VM; the
+Expected: detected within 200 ms (asserted as the configured staleness — 100 ms, or three
+frames at 30 fps — plus ``tests.timing.SCHEDULING_MARGIN_S`` for a loaded machine; the
 measured figures are in docs/RELIABILITY.md); the servos hold while there are no fresh
 frames; the camera is reopened; /health shows it; nothing saved is lost.
 
@@ -20,13 +21,22 @@ from typing import Any
 import pytest
 
 from alice.service.store import LoadStatus, NpzTableStore
+from alice.sim.sim_camera import SimCameraSettings
 from tests.faults.conftest import AliceService, PicProcess, ServiceFactory, wait_until
+from tests.timing import bound_s
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 STALE_AFTER_MS = 100.0
 FROZEN_AFTER_FRAMES = 3  # 100 ms at 30 fps
-DETECT_BOUND_S = 0.6  # the row says 200 ms; generous for a loaded 2-core VM (see the doc)
+CAMERA_FPS = SimCameraSettings().fps  # 30
+BACKOFF_MAX_S = 0.2
+# a stall or a vanish is seen once the last frame is stale, a freeze once three frames in a
+# row are the same: the later of the two configured times, plus the machine's margin
+DETECT_BOUND_S = bound_s(max(STALE_AFTER_MS / 1e3, FROZEN_AFTER_FRAMES / CAMERA_FPS))
+# once the device is back, the next reopen comes within the longest backoff, and the camera is
+# ok again with its first fresh frame
+REOPEN_BOUND_S = bound_s(BACKOFF_MAX_S + 1 / CAMERA_FPS)
 VANISH_S = 1.5
 
 
@@ -99,7 +109,7 @@ def config(fault_file: Path) -> dict[str, Any]:
                 "stale_after_ms": STALE_AFTER_MS,
                 "frozen_after_frames": FROZEN_AFTER_FRAMES,
                 "backoff_initial_s": 0.05,
-                "backoff_max_s": 0.2,
+                "backoff_max_s": BACKOFF_MAX_S,
             }
         },
         "learning": {"t_min": 20, "t_max": 40},
@@ -145,7 +155,9 @@ def test_camera_freeze_stall_vanish_detected_held_reopened(
     assert spread_us(held) <= 1.0, f"servo targets moved while the camera was gone: {held[::10]}"
 
     back = back_to_ok(service, before)
-    assert back.t_s - cleared_s < 5.0
+    reopened_s = back.t_s - cleared_s
+    print(f"camera vanish: ok again {reopened_s * 1e3:.0f} ms after the device came back")
+    assert reopened_s <= REOPEN_BOUND_S, f"ok again {reopened_s:.3f} s after the device came back"
     wait_until(
         lambda: service.status()["steps_total"] > steps_during + 30, 15, "control after replug"
     )

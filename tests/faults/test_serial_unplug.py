@@ -3,8 +3,10 @@
 The virtual PIC closes its pty and removes the stable symlink (as a USB adapter pulled out
 does), then plugs a new pty in behind the same symlink. Expected: the PIC parks the servos
 on its own watchdog while the host is gone; the link reconnects within 1 s of the device's
-return; the first command after it starts from where the servos are (no jump), every
-later one respects the slew limit; control resumes; nothing saved is lost.
+return (the longest configured reconnect backoff, 800 ms, plus the handshake; asserted as
+that backoff plus ``tests.timing.SCHEDULING_MARGIN_S``); the first command after it starts
+from where the servos are (no jump), every later one respects the slew limit; control
+resumes; nothing saved is lost.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import pytest
 
 from alice.service.store import LoadStatus, NpzTableStore
 from alice.servo.protocol import FaultCode, WatchdogState
+from alice.servo.settings import ServoSettings
 from tests.faults.conftest import (
     PicProcess,
     ServiceFactory,
@@ -23,12 +26,15 @@ from tests.faults.conftest import (
     slew_violations,
     wait_until,
 )
+from tests.timing import bound_s
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 
 UNPLUG_S = 2.0
 PIC_WATCHDOG_MS = 250
-RECONNECT_BOUND_S = 1.0  # the row's requirement, from the device's return to a command applied
+# from the device's return to a command applied: the next attempt comes within the longest
+# configured backoff (the row's 1 s is that 800 ms plus the handshake on an idle machine)
+RECONNECT_BOUND_S = bound_s(ServoSettings().reconnect_max_ms / 1e3)
 
 
 def driven_since(pic: PicProcess, since_s: float) -> list[dict[str, Any]]:
@@ -82,7 +88,7 @@ def test_device_vanishes_for_2_s_and_returns(
 
     # parked by the PIC watchdog while the host could not reach it
     park_us = [lim[2] for lim in down[-1]["limits"]]
-    parked = [r for r in down if r["t_s"] > unplugged_at_s + PIC_WATCHDOG_MS / 1e3 + 0.5]
+    parked = [r for r in down if r["t_s"] > unplugged_at_s + bound_s(PIC_WATCHDOG_MS / 1e3)]
     assert parked, "no trace samples while unplugged"
     for record in parked:
         assert record["watchdog"] == WatchdogState.TRIPPED, record

@@ -17,13 +17,15 @@ import pytest
 from alice.service.store import LoadStatus, NpzTableStore
 from alice.servo.protocol import FaultCode, WatchdogState
 from tests.faults.conftest import NotifySocket, PicProcess, ServiceFactory, wait_until
+from tests.timing import SCHEDULING_MARGIN_S, bound_s
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 
 WATCHDOG_USEC = 1_000_000  # systemd would kill after 1 s without WATCHDOG=1
 STALL_S = 2.5
 PIC_WATCHDOG_MS = 250
-IN_FLIGHT_S = 0.1
+# a ping sent just before the stop may reach our reader thread this much later
+IN_FLIGHT_S = SCHEDULING_MARGIN_S
 
 
 def tracking(pic: PicProcess, since_s: float) -> bool:
@@ -58,7 +60,7 @@ def test_sigstop_parks_servos_and_stops_watchdog_pings(
 
     # the PIC parked on its own: watchdog tripped, fault latched, targets at park
     park_us = [lim[2] for lim in stalled[-1]["limits"]]
-    deadline_s = stopped_at_s + PIC_WATCHDOG_MS / 1e3 + 0.5  # generous on a noisy VM
+    deadline_s = stopped_at_s + bound_s(PIC_WATCHDOG_MS / 1e3)
     late = [r for r in stalled if r["t_s"] > deadline_s]
     assert late, "no PIC trace samples during the stall"
     for record in late:
@@ -70,7 +72,6 @@ def test_sigstop_parks_servos_and_stops_watchdog_pings(
 
     # no keep-alive while stopped, for longer than systemd's timeout: it would fire
     pings = notify_socket.times_of("WATCHDOG=1")
-    # (a ping sent just before the stop may be read by our thread a moment after it)
     settled_s = stopped_at_s + IN_FLIGHT_S
     before = [t for t in pings if t < settled_s]
     after = [t for t in pings if t > settled_s]

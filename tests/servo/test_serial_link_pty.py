@@ -21,6 +21,7 @@ from alice.servo.scheduler import CycleReport, ServoScheduler
 from alice.servo.serial_link import PicNackError, SerialLink
 from alice.servo.settings import ServoSettings
 from alice.sim.virtual_pic import VirtualPic
+from tests.timing import bound_s
 
 PAN, TILT = Channel.PAN, Channel.TILT
 
@@ -90,7 +91,8 @@ async def test_unplug_and_replug_reconnects_and_resumes_without_a_jump(
         await _until(lambda: pic.snapshot().watchdog == WatchdogState.TRIPPED, 1.0, "watchdog")
         await _until(lambda: pic.pty_path is not None, 2.0, "replug")
         took_s = await _until(lambda: link.session == 2, 3.0, "reconnect")
-        assert took_s < 1.5
+        # the next attempt comes within the longest configured backoff after the replug
+        assert took_s <= bound_s(link.settings.reconnect_max_ms / 1e3), took_s
         await _hold(sched, PAN, 2000, 0.3)
         resumed = pic.applied_targets()[before:]
         assert resumed, "no command reached the PIC after the reconnect"
@@ -224,8 +226,8 @@ def test_killing_the_host_process_parks_within_the_watchdog_time(pic: VirtualPic
             assert time.monotonic() - killed_s < 2.0, "the PIC never tripped its watchdog"
             time.sleep(0.002)
         tripped_after_s = time.monotonic() - killed_s
-        # 250 ms watchdog + the PIC's 2 ms tick; a generous margin for a loaded 2-core VM
-        assert tripped_after_s < 0.25 + 0.15
+        # the watchdog the host configured (the PIC's 2 ms tick is inside the margin)
+        assert tripped_after_s <= bound_s(ServoSettings().watchdog_ms / 1e3), tripped_after_s
         snap = pic.snapshot()
         assert snap.fault == FaultCode.WATCHDOG and snap.targets_us[PAN] == 1500.0
     finally:
