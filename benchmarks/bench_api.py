@@ -249,27 +249,32 @@ def store_costs(repeats: int) -> dict[str, float]:
 
 
 def notify_cost(n: int) -> float:
+    """Mean µs of one ``SystemdNotifier.watchdog()`` send: only the sends are timed, in
+    batches of five; the receiver is drained between batches, outside the timed spans (it
+    is systemd's work, and the queue would otherwise fill at max_dgram_qlen)."""
     with tempfile.TemporaryDirectory() as directory:
         path = os.path.join(directory, "notify")
         sink = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         sink.bind(path)
         sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+        sink.setblocking(False)
         notifier = SystemdNotifier(path)
         notifier.watchdog()
-        t = time.perf_counter()
-        for i in range(n):
-            notifier.watchdog()
-            if i % 5 == 4:  # keep the datagram queue (max_dgram_qlen) from filling
-                sink.setblocking(False)
-                while True:
-                    try:
-                        sink.recv(64)
-                    except BlockingIOError:
-                        break
-        cost_us = (time.perf_counter() - t) * 1e6 / n
+        sent, timed_s = 0, 0.0
+        while sent < n:
+            t = time.perf_counter()
+            for _ in range(min(5, n - sent)):
+                notifier.watchdog()
+                sent += 1
+            timed_s += time.perf_counter() - t
+            while True:  # drain, untimed
+                try:
+                    sink.recv(64)
+                except BlockingIOError:
+                    break
         sink.close()
         notifier.close()
-        return cost_us
+        return timed_s * 1e6 / n
 
 
 def main() -> None:

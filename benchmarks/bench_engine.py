@@ -2,12 +2,15 @@
 
 Measures, on this machine, in one run:
   1. steps/s per controller with the Table I batch (2 variants × 4 columns × 20 seeds = 160
-     runs in lock-step), against a baseline of the same runs one at a time (B = 1);
+     runs in lock-step), against a baseline of runs of that batch one at a time (B = 1): by
+     default seed 0 of each variant × column (8 of the 160, 4 of classical's 80: every
+     algorithm and scenario of the batch, each alone); --baseline-runs all runs all of them;
   2. the service's view: one OnlineLearner.step (B = 1), median and p99 latency;
   3. the whole Table I (7 × 5 × 20 runs, ≈ 8.8 M steps) through the engine with --jobs 2,
      and the full `alice experiment table1 --seeds 20 --jobs 2` command (wall, peak memory).
 
 Usage:  .venv/bin/python benchmarks/bench_engine.py [--repeats 3] [--steps 3000] [--skip-cli]
+                                                    [--baseline-runs sample|all]
 Medians over --repeats; CPU time is reported beside wall time because the machine is shared.
 """
 
@@ -31,10 +34,11 @@ from alice.experiments.table1 import COLUMNS, plan_table1
 from alice.learning.learner import BatchLearner
 from alice.learning.online import OnlineLearner
 from alice.learning.params import Algorithm, LearningParams
-from alice.sim.geometric import Scenario, build_worlds, simulate
+from alice.sim.geometric import Scenario, Worlds, build_worlds, simulate
 
 FAMILIES = (Algorithm.CLASSICAL, Algorithm.ACTOR_CRITIC, Algorithm.Q_LEARNING, Algorithm.SARSA)
 FIVE_MIN_COLUMNS = ("5min", "speed", "random", "noise")
+SEEDS = 20
 
 
 def _timed(fn: Callable[[], object]) -> tuple[float, float]:
@@ -43,7 +47,8 @@ def _timed(fn: Callable[[], object]) -> tuple[float, float]:
     return time.perf_counter() - wall, time.process_time() - cpu
 
 
-def _batch(family: Algorithm, steps: int, seeds: int) -> tuple[BatchLearner, object]:
+def _batch(family: Algorithm, steps: int, seeds: int) -> tuple[BatchLearner, Worlds]:
+    """The Table I batch of ``family``: runs ordered variant, column, seed (seed fastest)."""
     variants = [family] if family is Algorithm.CLASSICAL else [family, Algorithm(family + 3)]
     algorithms, scenarios, seed_list = [], [], []
     for variant in variants:
@@ -58,32 +63,42 @@ def _batch(family: Algorithm, steps: int, seeds: int) -> tuple[BatchLearner, obj
     return BatchLearner(algorithms, LearningParams(), seed_list), worlds
 
 
-def per_controller(steps: int, repeats: int) -> None:
+def one_at_a_time(family: Algorithm, steps: int, baseline_runs: str) -> tuple[int, float]:
+    """(runs, CPU steps/s) of runs of the batch of ``family``, each simulated alone (B = 1)
+    on its own world and seed: seed 0 of each variant × column, or every run (``all``)."""
+    batch, worlds = _batch(family, steps, SEEDS)
+    picked = range(batch.batch) if baseline_runs == "all" else range(0, batch.batch, SEEDS)
+    cpu_s = 0.0
+    for i in picked:
+        alone = BatchLearner([batch.algorithms[i]], LearningParams(), [i % SEEDS])
+        world = Worlds(worlds.targets[i : i + 1], worlds.noise[i : i + 1], worlds.n_steps)
+        cpu_s += _timed(lambda: simulate(alone, world))[1]  # noqa: B023
+    return len(picked), len(picked) * steps / cpu_s
+
+
+def per_controller(steps: int, repeats: int, baseline_runs: str) -> None:
     print(f"\n## 1. steps/s per controller ({steps} steps per run, median of {repeats})")
     print(
         "| controller | runs in lock-step | batched M steps/s (wall / cpu)"
-        " | B=1 one-by-one k steps/s (cpu) | ratio |"
+        " | B=1 one at a time k steps/s (cpu) [runs] | ratio |"
     )
     print("|---|---:|---:|---:|---:|")
     for family in FAMILIES:
         batched, single = [], []
-        n_runs = 0
+        n_runs = n_alone = 0
         for _ in range(repeats):
-            learner, worlds = _batch(family, steps, 20)
+            learner, worlds = _batch(family, steps, SEEDS)
             n_runs = learner.batch
             wall, cpu = _timed(lambda: simulate(learner, worlds))  # noqa: B023
             batched.append((n_runs * steps / wall, n_runs * steps / cpu))
-            one, w1 = _batch(family, steps, 1)
-            alone = BatchLearner([one.algorithms[0]], LearningParams(), [0])
-            sub = type(w1)(w1.targets[:1], w1.noise[:1], w1.n_steps)  # type: ignore[call-arg]
-            _, cpu1 = _timed(lambda: simulate(alone, sub))  # noqa: B023
-            single.append(steps / cpu1)
+            n_alone, rate = one_at_a_time(family, steps, baseline_runs)
+            single.append(rate)
         wall_rate = statistics.median(b[0] for b in batched)
         cpu_rate = statistics.median(b[1] for b in batched)
         one_rate = statistics.median(single)
         print(
             f"| {family.canonical} (+RF) | {n_runs} | {wall_rate / 1e6:.2f} / {cpu_rate / 1e6:.2f}"
-            f" | {one_rate / 1e3:.1f} | {cpu_rate / one_rate:.0f}× |"
+            f" | {one_rate / 1e3:.1f} [{n_alone}] | {cpu_rate / one_rate:.0f}× |"
         )
 
 
@@ -150,12 +165,18 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--steps", type=int, default=3000)
     parser.add_argument("--skip-cli", action="store_true")
+    parser.add_argument(
+        "--baseline-runs",
+        choices=["sample", "all"],
+        default="sample",
+        help="B = 1 baseline: seed 0 of each variant × column (8 runs), or every run",
+    )
     args = parser.parse_args()
     load = os.getloadavg()
     print(f"# bench_engine — {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs,"
           f" Python {platform.python_version()}, numpy {np.__version__}")  # fmt: skip
     print(f"load average at start: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-    per_controller(args.steps, args.repeats)
+    per_controller(args.steps, args.repeats, args.baseline_runs)
     online_latency()
     whole_table(args.repeats)
     if not args.skip_cli:
