@@ -50,6 +50,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_vision.py --repeats 2000
 	$(PY) benchmarks/bench_coverage.py
 	$(PY) benchmarks/bench_telemetry.py
+	$(PY) benchmarks/bench_faults.py
 	$(PY) benchmarks/bench_api.py --seconds 5
 	$(PY) benchmarks/bench_status.py
 	$(PY) benchmarks/bench_servo.py --duration-s 60

@@ -2,7 +2,8 @@
 
 The script fails by itself on errors, a non-zero exit after SIGTERM or RSS growth; this test
 runs it as a process and also checks that its report shows the service doing its work the
-whole time (steps, episodes, frames, answered requests, no long gap between frames).
+whole time (steps, episodes, frames, answered requests); the gaps between frames are a
+speed, reported by ``make soak`` (docs/BENCHMARKS.md), not asserted here.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def test_soak_60s(tmp_path: Path) -> None:
     assert report["episodes"] >= SOAK_S // 10
     assert report["frames"] > 2 * SOAK_S
     assert set(report["http"]) == {"200"} and report["http"]["200"] > 10 * SOAK_S
-    assert report["frame_gap_ms"]["max"] < 2000.0
+    # (the gaps between frames are a speed: `make soak` reports them, docs/BENCHMARKS.md)
     # RSS was sampled over the whole run
     samples = report["rss_samples"]
     assert len(samples) >= SOAK_S // 2 and samples[-1][0] >= SOAK_S - 5

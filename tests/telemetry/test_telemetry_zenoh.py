@@ -238,28 +238,34 @@ async def test_frames_offered_during_a_slow_encode_are_dropped_not_queued(
 async def test_a_slow_subscriber_does_not_slow_the_publisher(
     port: int, open_viewer: Callable[[], Any]
 ) -> None:
-    seen = []
+    # The subscriber is stuck in its first callback until the publisher has finished: if a
+    # put waited for it, the 300 publishes could not complete before the release. (How
+    # fast they complete is a speed: benchmarks/bench_telemetry.py, "slow subscriber".)
+    seen: list[int] = []
+    release = threading.Event()
 
-    def slow(sample: zenoh.Sample) -> None:
+    def stuck(sample: zenoh.Sample) -> None:
         seen.append(1)
-        time.sleep(0.02)  # 300 records would take >= 6 s to consume
+        release.wait(WAIT_S)
 
     async with ZenohTelemetry(robot_settings(port)) as tel:
         viewer = open_viewer()
-        viewer.declare_subscriber("alice/r1/*", slow)
+        viewer.declare_subscriber("alice/r1/*", stuck)
         await connected(tel)
+        assert tel.publish_state(state(0))
+        await until(lambda: bool(seen))  # the subscriber is there, and now stuck
         big = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
-        t0_s = time.perf_counter()
-        results = []
-        for i in range(300):
-            results.append(tel.publish_state(state(i)))
-            tel.offer_frame(big, FrameAnnotations(i, float(i)))
-        elapsed_s = time.perf_counter() - t0_s
-        stats = tel.stats()
-        await until(lambda: bool(seen))  # the subscriber was really there and receiving
-    assert all(results) and stats.put_errors == 0 and stats.state_sent == 300
-    # loose bound (a blocking publisher would need >= 6 s): the loop was never held back
-    assert elapsed_s < 3.0, elapsed_s
+        try:
+            results = []
+            for i in range(1, 301):
+                results.append(tel.publish_state(state(i)))
+                tel.offer_frame(big, FrameAnnotations(i, float(i)))
+            taken_while_publishing = len(seen)
+            stats = tel.stats()
+        finally:
+            release.set()
+    assert all(results) and stats.put_errors == 0 and stats.state_sent == 301
+    assert taken_while_publishing == 1, "the subscriber took more samples while it was stuck"
 
 
 async def test_a_broken_session_is_counted_never_raised(port: int) -> None:
