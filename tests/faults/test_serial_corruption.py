@@ -4,8 +4,9 @@ The virtual PIC flips one random bit in 1 % of the bytes in both directions (hos
 and PIC → host). Expected: the bad frames are counted (by the PIC's decoder, reported in
 its STATUS, and by the host's); no corrupted command is ever applied (every applied
 SET_TARGETS is one the host could have sent: within its limits, within its slew limit of
-the previous one, the unused channels unchanged); the 20 ms loop keeps its cycle (the PIC's
-watchdog never trips; the cycle rate is ``benchmarks/bench_faults.py``'s figure); control
+the previous one, the unused channels unchanged); the 20 ms loop keeps its cycle (the frames
+lost are the ones hit, and the PIC's watchdog — 250 ms + ``tests.timing.SCHEDULING_MARGIN_S``
+here — never trips; the cycle rate is ``benchmarks/bench_faults.py``'s figure); control
 goes on; nothing saved is lost.
 
 ``ALICE_FAULT_CORRUPT_S`` sets the duration (default 30 s, the row's figure; CI uses it).
@@ -20,6 +21,7 @@ import pytest
 
 from alice.service.store import LoadStatus, NpzTableStore
 from alice.servo.protocol import Channel, FaultCode, WatchdogState
+from alice.servo.settings import ServoSettings
 from tests.faults.conftest import (
     PicProcess,
     ServiceFactory,
@@ -27,15 +29,21 @@ from tests.faults.conftest import (
     slew_violations,
     wait_until,
 )
+from tests.timing import bound_s
 
 CORRUPT_S = float(os.environ.get("ALICE_FAULT_CORRUPT_S", "30"))
 PERIOD_S = 0.020
 BASELINE_S = 10.0
+# The PIC's watchdog stands for "no valid frame for this long": the default 250 ms plus the
+# scheduling margin, so a host or PIC process held off the CPU on a loaded machine is not
+# taken for a corruption stall (37 frames in a row would have to be hit; at 1 % of the bytes
+# about one frame in six is)
+WATCHDOG_MS = round(bound_s(ServoSettings().watchdog_ms / 1e3) * 1e3)
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150 + 2 * CORRUPT_S)]
 
 
 def test_one_percent_byte_corruption(alice_service: ServiceFactory, pic: PicProcess) -> None:
-    service = alice_service()
+    service = alice_service(overrides={"servo": {"watchdog_ms": WATCHDOG_MS}})
     wait_until(
         lambda: [r for r in pic.trace()[-20:] if r["applied"] and r["fault"] == 0],
         20,
@@ -74,6 +82,10 @@ def test_one_percent_byte_corruption(alice_service: ServiceFactory, pic: PicProc
     applied = after["frames_applied"] - before["frames_applied"]
     assert crc_errors >= CORRUPT_S, f"only {crc_errors} CRC errors counted by the PIC"
     assert applied < 0.97 * cycles, f"{applied} of {cycles} frames applied: no loss?"
+    # …and only the loss of the frames hit: at 1 % of the bytes about 85 % arrive intact
+    # (a count ratio, not a speed: a host that stalled or dropped good frames after bad bytes
+    # would apply far fewer)
+    assert applied > 0.7 * cycles, f"{applied} of {cycles} frames applied: more lost than hit"
     host_bad = metrics_after.get("alice_link_rx_crc_errors_total", 0.0) - metrics_before.get(
         "alice_link_rx_crc_errors_total", 0.0
     )
@@ -98,7 +110,7 @@ def test_one_percent_byte_corruption(alice_service: ServiceFactory, pic: PicProc
     )
     # (cycles and missed windows against the windows of the wall-clock time are a speed on a
     # shared machine: printed below, measured by benchmarks/bench_faults.py. The behaviour:
-    # the PIC never went its watchdog time, 250 ms, without a valid frame from the host)
+    # the PIC never went its watchdog time, WATCHDOG_MS, without a valid frame from the host)
     assert cycles > 0
     assert all(r["watchdog"] == WatchdogState.ARMED for r in window_corrupt), "watchdog tripped"
     assert all(r["fault"] == FaultCode.NONE for r in window_corrupt), "a fault was latched"
