@@ -156,9 +156,10 @@ async def test_replacement_dying_while_starting_is_a_worker_death(
         flag.touch()
         os.kill(first, signal.SIGKILL)
         # the dead worker is noticed, its replacement dies in its warm-up: a worker death
-        with pytest.raises(CoverageWorkerError):
+        with pytest.raises(CoverageWorkerError, match="died during the computation"):
             await pool.compute(request, 10.0)
-        with pytest.raises(CoverageWorkerError):  # the next start dies too while the flag is up
+        # the next start dies too while the flag is up
+        with pytest.raises(CoverageWorkerError, match="died while starting"):
             await pool.compute(request, 10.0)
         flag.unlink()
         result = await pool.compute(request, 10.0)
