@@ -36,6 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from alice.clock import ManualClock
+from alice.messages import Frame
 from alice.sim.scene import background
 from alice.telemetry.frames import FrameAnnotations, JpegFrameEncoder
 from alice.telemetry.publisher import NullTelemetry, TelemetrySink, ZenohTelemetry
@@ -138,7 +139,7 @@ async def calls(tel: ZenohTelemetry, clock: ManualClock, n: int) -> dict[str, An
     for _ in range(n_frames):
         clock.advance(0.1)
         t0 = time.perf_counter()
-        outcome = tel.offer_frame(frame, ann)
+        outcome = tel.offer_frame(Frame(frame, 0, 0.0), ann)
         offer.append(time.perf_counter() - t0)
         assert outcome.name == "ACCEPTED", outcome
         await asyncio.to_thread(tel._worker.wait_idle, 5.0)  # type: ignore[union-attr]
@@ -163,7 +164,7 @@ async def loop_lateness(
         t0 = time.perf_counter()
         sink.publish_state(record)
         t1 = time.perf_counter()
-        sink.offer_frame(frame, FrameAnnotations(k, deadline_s))
+        sink.offer_frame(Frame(frame, k, deadline_s), FrameAnnotations(k, deadline_s))
         call_s["publish_state"].append(t1 - t0)
         call_s["offer_frame"].append(time.perf_counter() - t1)
     return lateness_ms
