@@ -103,7 +103,8 @@ def check_cgroup() -> str | None:
 
 def row(label: str, m: Measurement) -> str:
     return (
-        f"| {label} | {m.cpu_no_sim_pct:.1f} % | {m.missed_windows} of {m.cycles} | "
+        f"| {label} | {m.wall_s:.0f} | {m.cpu_no_sim_pct:.1f} % | "
+        f"{m.missed_windows} of {m.cycles} | "
         f"{m.lateness_p99_ms:.2f} ms | {m.frame_rate_hz:.1f} | "
         f"{m.frame_to_command_p99_ms:.1f} ms | {m.watchdog_max_gap_s:.2f} s | "
         f"{m.rss_start_mib:.0f} → {m.rss_end_mib:.0f} MiB | {m.exit_code} |"
@@ -116,6 +117,9 @@ def main() -> int:
     parser.add_argument("--quota-pct", type=float, default=25.0, help="%% of one core")
     parser.add_argument("--period-ms", type=float, default=20.0)
     parser.add_argument("--no-baseline", action="store_true", help="skip the unconfined run")
+    parser.add_argument(
+        "--baseline-seconds", type=float, default=None, help="length of the unconfined run"
+    )
     parser.add_argument("--set", action="append", default=[], metavar="ALICE_X__Y=V")
     args = parser.parse_args()
     why = check_cgroup()
@@ -132,7 +136,8 @@ def main() -> int:
     print(f"load average before: {os.getloadavg()}")
     runs: list[tuple[str, Measurement]] = []
     if not args.no_baseline:
-        runs.append(("unconfined", measure(ProbeRequest(sim=True, seconds=args.seconds, env=env))))
+        base_s = args.baseline_seconds or args.seconds
+        runs.append(("unconfined", measure(ProbeRequest(sim=True, seconds=base_s, env=env))))
     quota = CpuQuota(period_us, quota_us)
     try:
         confined = measure(
@@ -143,12 +148,12 @@ def main() -> int:
         quota.remove()
     label = f"{args.quota_pct:g} % of a core ({quota_us} of {period_us} µs)"
     runs.append((label, confined))
-    print(f"load average after: {os.getloadavg()}; {args.seconds:.0f} s per run")
+    print(f"load average after: {os.getloadavg()}; confined run {args.seconds:.0f} s")
     print(
-        "\n| run | CPU (no sim devices) | missed windows | lateness p99 | frames/s located "
+        "\n| run | s | CPU (no sim devices) | missed windows | lateness p99 | frames/s located "
         "| frame → command p99 | longest watchdog silence | RSS | exit |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name, m in runs:
         print(row(name, m))
     print(
