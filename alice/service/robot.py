@@ -38,7 +38,7 @@ from alice.service.gc_pauses import GcPauses
 from alice.service.target_stage import TargetStage
 from alice.servo.limits import us_to_steps
 from alice.servo.protocol import Channel, ParkMode
-from alice.servo.scheduler import ServoScheduler
+from alice.servo.scheduler import LATENESS_BUCKETS_MS, ServoScheduler
 from alice.servo.serial_link import SerialLink
 from alice.telemetry.publisher import TelemetrySink
 from alice.vision.camera import Camera, CameraState
@@ -208,6 +208,12 @@ class Robot:
                 sched.lateness_percentile_s(99) * 1e3,
             ),
             Metric(
+                "alice_servo_lateness_max_ms",
+                "latest servo cycle since start",
+                gauge,
+                sched.max_lateness_s * 1e3,
+            ),
+            Metric(
                 "alice_link_rx_crc_errors_total",
                 "frames from the PIC rejected by their CRC",
                 counter,
@@ -234,6 +240,16 @@ class Robot:
                 p.pool.restarts,
             ),
         ]
+        for bound_ms, n in zip(LATENESS_BUCKETS_MS, sched.lateness_le, strict=True):
+            out.append(
+                Metric(
+                    "alice_servo_lateness_bucket_total",
+                    "servo cycles whose lateness was at most le_ms (cumulative histogram)",
+                    counter,
+                    n,
+                    {"le_ms": f"{bound_ms:g}"},
+                )
+            )
         for status, n in p.updater.counts.items():
             out.append(
                 Metric(

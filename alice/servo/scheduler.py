@@ -45,6 +45,18 @@ class CycleReport:
         return self.missed_windows == 0
 
 
+#: Upper bounds (ms) of the cumulative lateness histogram (``SchedulerStats.lateness_le``):
+#: a reader diffs two read-outs to get the lateness distribution of the time between them.
+LATENESS_BUCKETS_MS = (
+    0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 15.0, 20.0,
+    25.0, 30.0, 40.0, 50.0, 75.0, 100.0, 150.0, 200.0, 300.0, 500.0, 1000.0, 2000.0, 5000.0,
+)  # fmt: skip
+
+
+def _zero_buckets() -> list[int]:
+    return [0] * len(LATENESS_BUCKETS_MS)
+
+
 @dataclass(slots=True)
 class SchedulerStats:
     """Counters and a window of recent lateness samples, cheap to snapshot and publish."""
@@ -57,6 +69,7 @@ class SchedulerStats:
     max_lateness_s: float = 0.0
     max_lateness_cycle: int = 0  # which cycle (1 = the first) was the latest
     recent_lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=3000))
+    lateness_le: list[int] = field(default_factory=_zero_buckets)  # cycles ≤ each bucket bound
 
     def record(self, report: CycleReport) -> None:
         self.cycles += 1
@@ -68,6 +81,11 @@ class SchedulerStats:
             self.max_lateness_s = report.lateness_s
             self.max_lateness_cycle = self.cycles
         self.recent_lateness_s.append(report.lateness_s)
+        lateness_ms = report.lateness_s * 1e3
+        for i in range(len(LATENESS_BUCKETS_MS) - 1, -1, -1):  # from the top: usually short
+            if lateness_ms > LATENESS_BUCKETS_MS[i]:
+                break
+            self.lateness_le[i] += 1
 
     def lateness_percentile_s(self, q: float) -> float:
         """Nearest-rank percentile (q in [0, 100]) of the recent lateness window."""

@@ -203,3 +203,14 @@ def test_stats_remember_which_cycle_was_the_latest() -> None:
         stats.record(CycleReport(i, 0.0, late_ms / 1000.0, 0, True, (False,) * 5, None))
     assert stats.snapshot()["lateness_max_cycle"] == 2  # the first of two equal maxima
     assert stats.snapshot()["lateness_max_ms"] == pytest.approx(9.0)
+
+
+def test_lateness_histogram_is_cumulative_by_upper_bound() -> None:
+    from alice.servo.scheduler import LATENESS_BUCKETS_MS, SchedulerStats
+
+    stats = SchedulerStats()
+    for i, late_ms in enumerate([0.1, 0.5, 0.6, 3.0, 7000.0], start=1):
+        stats.record(CycleReport(i, 0.0, late_ms / 1000.0, 0, True, (False,) * 5, None))
+    counts = dict(zip(LATENESS_BUCKETS_MS, stats.lateness_le, strict=True))
+    assert counts[0.25] == 1 and counts[0.5] == 2 and counts[0.75] == 3  # ≤ the bound
+    assert counts[2.0] == 3 and counts[3.0] == 4 and counts[5000.0] == 4  # 7 s is beyond all
