@@ -19,8 +19,9 @@ clients on other machines would. Per window it reports, from the daemon's own co
 (``/metrics``: cycles, missed windows and the lateness histogram, diffed across the window):
 missed windows, lateness p99 (linear within the histogram bucket) and max (exact when it was
 the daemon's latest cycle yet, else the bucket's upper bound), the longest silence between
-``WATCHDOG=1`` messages, the operator's success rates, RSS before the attack and after the
-recovery, and what the attackers were answered.
+``WATCHDOG=1`` messages, the operator's success rates (``/health`` counts an answer from the
+health snapshot, 200 or its 503 "unhealthy", as reached; a 503 "busy" or no answer is not),
+RSS before the attack and after the recovery, and what the attackers were answered.
 
 Attacks (``--attacks`` takes a comma list of these names, ``all`` = every one, then all at
 once): ``multipart_parts`` (no token, 1000 file parts ≈ 100 KB, 2 clients back to back),
@@ -442,9 +443,10 @@ class Probes:
     park: Counter[str] = field(default_factory=Counter)
 
     @staticmethod
-    def rate(counts: Counter[str], ok: str) -> str:
+    def rate(counts: Counter[str], *ok: str) -> str:
         total = sum(counts.values())
-        return f"{100 * counts[ok] / total:.0f} % of {total}" if total else "–"
+        good = sum(counts[each] for each in ok)
+        return f"{100 * good / total:.0f} % of {total}" if total else "–"
 
 
 async def operator(port: int, stop: asyncio.Event, probes: Probes) -> None:
@@ -463,7 +465,9 @@ async def operator(port: int, stop: asyncio.Event, probes: Probes) -> None:
                     return
                 t0 = time.monotonic()
                 try:
-                    into[str((await call(http, i)).status_code)] += 1
+                    answer = await call(http, i)
+                    unhealthy = answer.status_code == 503 and b'"components"' in answer.content
+                    into["unhealthy" if unhealthy else str(answer.status_code)] += 1
                 except httpx.HTTPError as exc:
                     into[type(exc).__name__] += 1
                 await asyncio.sleep(max(0.0, period_s - (time.monotonic() - t0)))
@@ -561,7 +565,8 @@ def table(windows: list[Window]) -> str:
         rows.append(
             f"| {w.name} | {w.missed:.0f} | {w.cycles:.0f} | {w.p99_ms:.1f} ms | {w.max_ms} ms | "
             f"{w.silence_s:.2f} s | {Probes.rate(w.probes.status, '200')} | "
-            f"{Probes.rate(w.probes.health, '200')} | {Probes.rate(w.probes.park, '202')} | "
+            f"{Probes.rate(w.probes.health, '200', 'unhealthy')} | "
+            f"{Probes.rate(w.probes.park, '202')} | "
             f"{w.rss_before:.0f} → {w.rss_after:.0f} MiB | {w.client_cpu_pct:.0f} % | "
             f"{answers or '–'}"
             f"{' ERROR ' + w.error if w.error else ''} |"

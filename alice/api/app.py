@@ -1,15 +1,18 @@
-"""The HTTP control API (FastAPI), served by uvicorn inside the daemon's event loop.
+"""The HTTP control API (FastAPI), served by uvicorn on its own thread and event loop.
 
 ``create_app(control, settings)`` builds the application over a :class:`RobotControl`;
-``build_server(app, settings)`` wraps it in a uvicorn server that the daemon runs as one task
-of its ``TaskGroup`` (``await server.serve()``; stop it with ``server.should_exit = True``).
-The server binds its own socket (a port in use is a clear error, not ``sys.exit``) and
-installs no signal handlers: the daemon owns SIGTERM/SIGINT.
+``build_server(app, settings)`` wraps it in a uvicorn server. The daemon runs it with
+``await server.serve_in_thread(sockets)`` as one task of its ``TaskGroup``: uvicorn then
+parses HTTP on a thread of its own (uvloop), never on the control loop, and the daemon hands
+it a ``alice.api.crossing.LoopCrossingControl`` so each robot call runs on the control loop.
+``await server.serve()`` still serves in the caller's loop. Stop either with
+``server.should_exit = True``. The server binds its own socket (a port in use is a clear
+error, not ``sys.exit``) and installs no signal handlers: the daemon owns SIGTERM/SIGINT.
 
 Reads (health, status, controller, params, metrics, view, stream) are open; every mutating
-endpoint needs ``Authorization: Bearer <token>`` (see ``alice.api.access``). Handlers
-run on the event loop and only take snapshots or post intents; the one costly step, decoding
-an uploaded template, runs in a worker thread.
+endpoint needs ``Authorization: Bearer <token>`` (see ``alice.api.access``), checked by the
+gate (``alice.api.gate``) before any body byte is read; connection limits and timeouts are
+``alice.api.connections``. The OpenAPI schema is built when the server thread starts.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import contextlib
 import logging
 import math
 import socket
+import threading
 from collections import Counter
 from collections.abc import AsyncIterator, Iterator, Sequence
 from importlib import resources
@@ -26,6 +30,7 @@ from typing import Annotated, Any
 
 import anyio
 import uvicorn
+import uvloop
 from fastapi import Body, Depends, FastAPI, File, HTTPException, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
@@ -39,6 +44,8 @@ from swagger_ui_bundle import swagger_ui_path
 from alice import __version__
 from alice.api import prometheus
 from alice.api.access import ApiToken, check_bind, is_loopback, resolve_token
+from alice.api.connections import ConnectionBook, ConnectionLimits, guarded_protocol
+from alice.api.gate import GateLimits, RequestGate
 from alice.api.hot import HotReads, Snapshot
 from alice.api.middleware import BodyLimit, RequestCounter
 from alice.api.models import (
@@ -62,6 +69,7 @@ from alice.control import (
     Status,
 )
 from alice.errors import ConfigError
+from alice.threads import name_os_thread
 
 log = logging.getLogger(__name__)
 
@@ -264,7 +272,10 @@ def _motion_routes(app: FastAPI, control: RobotControl, guard: Any) -> None:
 
 
 def _api_metrics(
-    counts: Counter[tuple[str, str, int]], failures: Counter[str], gate: StreamGate
+    counts: Counter[tuple[str, str, int]],
+    failures: Counter[str],
+    gate: StreamGate,
+    book: ConnectionBook,
 ) -> list[Metric]:
     samples = [
         Metric(
@@ -287,6 +298,19 @@ def _api_metrics(
     samples.append(
         Metric("alice_api_stream_clients", "open MJPEG streams", MetricKind.GAUGE, gate.active)
     )
+    samples.append(
+        Metric("alice_api_connections", "open HTTP connections", MetricKind.GAUGE, len(book.open))
+    )
+    samples += [
+        Metric(
+            "alice_api_connection_events_total",
+            "connections refused, reclaimed, timed out or closed lingering, by reason",
+            MetricKind.COUNTER,
+            float(n),
+            {"reason": reason},
+        )
+        for reason, n in sorted(book.events.items())
+    ]
     return samples
 
 
@@ -318,6 +342,7 @@ def _view_routes(
     gate: StreamGate,
     counts: Counter[tuple[str, str, int]],
     failures: Counter[str],
+    book: ConnectionBook,
 ) -> None:
     kw: dict[str, Any] = {"tags": ["view"]}
     page = resources.files("alice.api").joinpath("view.html").read_text(encoding="utf-8")
@@ -325,7 +350,7 @@ def _view_routes(
     @app.get("/metrics", response_class=Response, **kw)
     async def metrics() -> Response:
         """Prometheus text format: the robot's metrics and the API's own."""
-        samples = [*control.metrics(), *_api_metrics(counts, failures, gate)]
+        samples = [*control.metrics(), *_api_metrics(counts, failures, gate, book)]
         return Response(prometheus.render(samples), media_type=prometheus.CONTENT_TYPE)
 
     @app.get("/view", response_class=HTMLResponse, **kw)
@@ -421,29 +446,51 @@ def create_app(
     _learning_routes(app, control, guard)
     _target_routes(app, control, settings, guard)
     _motion_routes(app, control, guard)
-    _view_routes(app, control, settings, gate=gate, counts=counts, failures=failures)
+    book = ConnectionBook(ConnectionLimits.from_settings(settings), token)
+    app.state.connection_book = book
+    app.state.request_failures = failures
+    app.state.template_limit_bytes = template_limit
+    _view_routes(app, control, settings, gate=gate, counts=counts, failures=failures, book=book)
     _docs_routes(app)
     return app
 
 
+def _gated(app: FastAPI, settings: ApiSettings) -> RequestGate:
+    """gate → hot reads → FastAPI: the order in which a request meets them."""
+    hot = HotReads(app, app.state.hot_snapshots, app.state.request_counts, app.state.allowed_hosts)
+    limits = GateLimits(
+        json_bytes=settings.max_json_bytes,
+        template_bytes=app.state.template_limit_bytes,
+        multipart_parts=settings.max_multipart_parts,
+    )
+    return RequestGate(
+        hot,
+        token=app.state.api_token,
+        limits=limits,
+        counts=app.state.request_counts,
+        failures=app.state.request_failures,
+        routes=frozenset(getattr(route, "path", "") for route in app.routes),
+    )
+
+
 class UvicornApiServer(uvicorn.Server):
-    """uvicorn for an asyncio task of the daemon: own socket, no signal handlers."""
+    """uvicorn for the daemon: own socket, no signal handlers, optionally its own thread."""
 
     def __init__(self, app: FastAPI, settings: ApiSettings) -> None:
         config = uvicorn.Config(
-            HotReads(
-                app, app.state.hot_snapshots, app.state.request_counts, app.state.allowed_hosts
-            ),
+            _gated(app, settings),
             host=settings.host,
             port=settings.port,
             lifespan="off",
-            http="httptools",  # C parser: 0.29 vs 0.45 ms per /status (bench_status.py)
+            # httptools (C parser: 0.29 vs 0.45 ms per /status, bench_status.py) with the
+            # deadlines, head limits and connection caps of alice.api.connections
+            http=guarded_protocol(app.state.connection_book),
             log_config=None,
             access_log=False,
             ws="none",
             server_header=False,
-            limit_concurrency=settings.max_connections,
-            timeout_keep_alive=5,
+            limit_concurrency=None,  # the protocol's caps replace uvicorn's socket count
+            timeout_keep_alive=settings.keep_alive_s,  # type: ignore[arg-type]
             timeout_graceful_shutdown=math.ceil(settings.graceful_shutdown_s),
         )
         super().__init__(config)
@@ -505,6 +552,48 @@ class UvicornApiServer(uvicorn.Server):
     async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
         self._gate.closing = True  # end MJPEG streams so connections can close
         await super().shutdown(sockets)
+
+    async def serve_in_thread(self, sockets: list[socket.socket] | None = None) -> None:
+        """Serve on a thread of its own (``api``) with its own event loop; return when done.
+
+        The caller's loop only waits: HTTP parsing, the gate, FastAPI, the OpenAPI schema
+        (built before the first connection is accepted) and template decoding all run on that
+        thread. Cancelling this coroutine asks the server to stop (``should_exit``).
+        """
+        sockets = sockets if sockets is not None else [self.bind()]
+        caller = asyncio.get_running_loop()
+        done: asyncio.Future[None] = caller.create_future()
+
+        def finish(error: BaseException | None) -> None:
+            if done.done():
+                return
+            if error is None:
+                done.set_result(None)
+            else:
+                done.set_exception(error)
+
+        def run() -> None:
+            name_os_thread("api")
+            error: BaseException | None = None
+            try:
+                with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
+                    runner.run(self._serve_here(sockets))
+            except BaseException as exc:  # handed to the waiting task, raised there
+                error = exc
+            with contextlib.suppress(RuntimeError):  # the caller's loop has closed
+                caller.call_soon_threadsafe(finish, error)
+
+        thread = threading.Thread(target=run, name="api", daemon=True)
+        thread.start()
+        try:
+            await asyncio.shield(done)
+        except asyncio.CancelledError:
+            self.should_exit = True
+            raise
+
+    async def _serve_here(self, sockets: list[socket.socket]) -> None:
+        self.app.openapi()  # now, on this thread: the first GET /openapi.json is then a copy
+        await self.serve(sockets)
 
 
 def build_server(app: FastAPI, settings: ApiSettings) -> UvicornApiServer:

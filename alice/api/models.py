@@ -38,7 +38,52 @@ class ApiSettings(BaseModel):
     max_json_bytes: int = Field(64 * 1024, ge=1024, le=1024 * 1024)
     stream_fps: float = Field(10.0, gt=0.0, le=30.0, description="MJPEG frames per second")
     max_stream_clients: int = Field(4, ge=1, le=64)
-    max_connections: int = Field(32, ge=4, le=1024, description="beyond this uvicorn says 503")
+    max_connections: int = Field(
+        64,
+        ge=4,
+        le=1024,
+        description="open connections at most; at the cap a new one first reclaims an idle "
+        "keep-alive connection, then the oldest one still sending its headers",
+    )
+    max_connections_per_peer: int = Field(
+        8, ge=1, le=1024, description="open connections from one client address at most"
+    )
+    max_requests_in_flight: int = Field(
+        16,
+        ge=1,
+        le=1024,
+        description="requests being handled at once; beyond it 503, except GET /health and "
+        "requests carrying the valid token (the operator's reserve)",
+    )
+    header_timeout_s: float = Field(
+        3.0, gt=0.0, le=60.0, description="the request line and headers must arrive within this"
+    )
+    body_timeout_s: float = Field(
+        30.0, gt=0.0, le=600.0, description="the whole body must arrive within this after them"
+    )
+    keep_alive_s: float = Field(5.0, gt=0.0, le=300.0, description="idle keep-alive is closed")
+    max_header_bytes: int = Field(
+        16 * 1024, ge=1024, le=1024 * 1024, description="request line + headers (431 beyond)"
+    )
+    max_header_count: int = Field(64, ge=8, le=1000, description="header lines (431 beyond)")
+    max_multipart_parts: int = Field(
+        4, ge=1, le=1000, description="parts of a multipart body, files and fields (413 beyond)"
+    )
+    drain_max_bytes: int = Field(
+        64 * 1024 * 1024,
+        ge=0,
+        le=1024 * 1024 * 1024,
+        description="after an answer given before the body was read (401, 413, 431), read and "
+        "discard up to this much of it so the client sees the answer, not a reset",
+    )
+    drain_timeout_s: float = Field(5.0, ge=0.0, le=60.0, description="…for at most this long")
+    switch_interval_ms: float = Field(
+        1.0,
+        ge=0.0,
+        le=100.0,
+        description="sys.setswitchinterval while the API thread runs (0 = Python's 5 ms): how "
+        "long the API thread may keep the GIL from the servo loop",
+    )
     graceful_shutdown_s: float = Field(2.0, gt=0.0, le=30.0)
     snapshot_max_age_s: float = Field(
         0.02,

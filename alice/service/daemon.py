@@ -4,14 +4,16 @@
                                │ frames ≤ 10 Hz                 │ episode end
                                ▼                                ▼
        telemetry (Zenoh) ◀─ state, episode, health     coverage worker ─ν̄─▶ control
-       control API (uvicorn, same loop) ─ intents ─▶ Robot
+       control API (uvicorn, own thread + loop) ─ calls crossed to this loop ─▶ Robot
 
 Stages hand over through single-slot mailboxes stamped with the frame's capture time: the
 control stage never acts on a target older than ``loop.max_target_age_ms`` and the servo
 scheduler holds a channel whose setpoint is older than ``servo.stale_after_ms``. Locating
 runs in a worker thread (OpenCV releases the GIL), ν̄ in a worker process, table saves in a
-thread: nothing slow sits on the loop. systemd gets READY once the devices are up and
-WATCHDOG pings only from servo cycles that kept their deadline.
+thread: nothing slow sits on the loop. The HTTP server parses requests on its own thread and
+event loop; each robot call it makes is handed to this loop (``LoopCrossingControl``).
+systemd gets READY once the devices are up and WATCHDOG pings only from servo cycles that
+kept their deadline.
 
 SIGTERM or SIGINT: stop acting, stop the API, park the servos, save every controller's
 tables, close Zenoh and the devices, exit 0.
@@ -36,6 +38,7 @@ import cv2
 
 from alice.api.access import resolve_token
 from alice.api.app import UvicornApiServer, build_server, create_app
+from alice.api.crossing import LoopCrossingControl
 from alice.clock import MonotonicClock
 from alice.devices import Devices, open_devices
 from alice.errors import AliceError, DeviceError
@@ -159,13 +162,21 @@ class TaskGraph:
         if not self.target.has_template:
             self.target.lock_on_frame(first, None)
         if self.settings.api.enabled:
-            token = resolve_token(self.settings.api)
-            app = create_app(self.robot, self.settings.api, token)
+            api = self.settings.api
+            token = resolve_token(api)
+            # The server runs on its own thread; what it asks of the robot runs here, on the
+            # control loop, one bounded call at a time (alice/api/crossing.py).
+            control = LoopCrossingControl(
+                self.robot, asyncio.get_running_loop(), max_age_s=api.snapshot_max_age_s
+            )
+            app = create_app(control, api, token)
             self.server = build_server(app, self.settings.api)
             self._socket = self.server.bind()  # a port in use fails here, before READY
             self.server.config.load()  # uvicorn's set-up now, not during the first servo cycles
             if token.generated:
                 self.api_token_note = token.value
+            if api.switch_interval_ms > 0:  # how long the API thread may hold the GIL
+                sys.setswitchinterval(api.switch_interval_ms / 1e3)
 
     async def _load_tables(self) -> None:
         for name in (
@@ -202,7 +213,7 @@ class TaskGraph:
                 tg.create_task(self._saver(), name="saver")
                 server_task = None
                 if self.server is not None and sock is not None:
-                    server_task = tg.create_task(self.server.serve([sock]), name="api")
+                    server_task = tg.create_task(self.server.serve_in_thread([sock]), name="api")
                 tg.create_task(self._stopper(server_task), name="stopper")
         except* _StopRequestedError:
             pass

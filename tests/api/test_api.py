@@ -28,6 +28,7 @@ from hypothesis import strategies as st
 from pydantic import SecretStr
 
 from alice.api.app import UvicornApiServer, build_server, create_app
+from alice.api.crossing import LoopCrossingControl
 from alice.api.models import ApiSettings
 from alice.control import (
     CONTROLLER_NAMES,
@@ -145,9 +146,21 @@ class Served:
 def serve_in_thread(
     robot: RobotControl, api_settings: ApiSettings
 ) -> tuple[UvicornApiServer, threading.Thread]:
-    server = build_server(create_app(robot, api_settings), api_settings)
+    """Serve as the daemon does: ``robot`` belongs to an event loop on ``thread`` (the
+    control loop's stand-in), uvicorn runs on a thread of its own (``serve_in_thread``) and
+    reaches the robot through ``LoopCrossingControl``."""
+    owner = asyncio.new_event_loop()
+    control = LoopCrossingControl(robot, owner, max_age_s=api_settings.snapshot_max_age_s)
+    server = build_server(create_app(control, api_settings), api_settings)
     sock = server.bind()
-    thread = threading.Thread(target=asyncio.run, args=(server.serve([sock]),), daemon=True)
+
+    def run_owner() -> None:
+        try:
+            owner.run_until_complete(server.serve_in_thread([sock]))
+        finally:
+            owner.close()
+
+    thread = threading.Thread(target=run_owner, daemon=True)
     thread.start()
     deadline = time.monotonic() + 20
     while not server.started:

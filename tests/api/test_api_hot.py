@@ -77,9 +77,11 @@ def test_status_is_served_from_the_snapshot_until_a_mutating_request(
         assert Status.model_validate_json(before.content).controller == robot.active
         robot.active = "q_learning"  # behind the API's back: the snapshot does not see it
         assert api.get("/status").json()["controller"] == before.json()["controller"]
-        # a refused mutation (401) changes nothing, yet it may not leave a stale read either
+        # A refused mutation (401) changes nothing, so it does not refresh the snapshot
+        # either: the gate refuses it before the hot reads, and an unauthenticated client
+        # alternating it with GET /status cannot make the control loop rebuild every read.
         assert api.put("/controller", json={"name": "sarsa"}).status_code == 401
-        assert api.get("/status").json()["controller"] == "q_learning"
+        assert api.get("/status").json()["controller"] == before.json()["controller"]
         assert api.put("/controller", json={"name": "actor_critic"}, headers=AUTH).is_success
         assert api.get("/status").json()["controller"] == "actor_critic"  # reads its write
 

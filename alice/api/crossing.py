@@ -1,0 +1,151 @@
+"""``RobotControl`` for the API thread: every call runs on the control loop, briefly.
+
+The HTTP server has its own thread and event loop (``alice.api.app``); the robot's state
+belongs to the daemon's loop, the one that runs the 20 ms servo cycle. :class:`LoopCrossingControl`
+wraps the daemon's :class:`~alice.control.RobotControl` so that the FastAPI routes keep calling
+plain methods: each call is handed to the control loop with ``call_soon_threadsafe`` and the
+API thread waits (without the GIL) for its result, at most ``timeout_s``.
+
+What the control loop runs is therefore only the robot's own, trusted and bounded methods —
+a snapshot or an intent — never HTTP parsing. Reads other than ``status`` / ``health``
+(which ``alice.api.hot`` already rebuilds at most once per ``max_age_s``) are kept for
+``max_age_s`` too, so however fast a client asks, the control loop answers each kind of read
+at most once per period; any write drops them, so a client reads its own writes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+import numpy as np
+import numpy.typing as npt
+
+from alice.control import (
+    ControllerName,
+    ControlRejectedError,
+    Health,
+    JpegFrame,
+    Metric,
+    Params,
+    Region,
+    RobotControl,
+    Status,
+)
+
+T = TypeVar("T")
+
+
+class LoopCrossingControl:
+    """A :class:`RobotControl` whose every call runs on ``loop`` (see the module docstring)."""
+
+    def __init__(
+        self,
+        control: RobotControl,
+        loop: asyncio.AbstractEventLoop,
+        *,
+        max_age_s: float,
+        timeout_s: float = 2.0,
+    ) -> None:
+        self.control = control
+        self.loop = loop
+        self.max_age_s = max_age_s
+        self.timeout_s = timeout_s
+        self._kept: dict[str, tuple[float, Any]] = {}
+        self.crossings = 0
+
+    def _call(self, fn: Callable[..., T], *args: Any) -> T:
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is self.loop:
+            return fn(*args)  # already on the control loop (a test, or start-up)
+        future: concurrent.futures.Future[T] = concurrent.futures.Future()
+
+        def run() -> None:
+            if not future.set_running_or_notify_cancel():
+                return  # the caller gave up waiting: do nothing late
+            try:
+                future.set_result(fn(*args))
+            except BaseException as exc:  # handed to the caller, raised there
+                future.set_exception(exc)
+
+        try:
+            self.loop.call_soon_threadsafe(run)
+        except RuntimeError:
+            raise ControlRejectedError(
+                "the robot is shutting down; try again after it restarts"
+            ) from None
+        self.crossings += 1
+        try:
+            return future.result(self.timeout_s)
+        except TimeoutError:
+            future.cancel()
+            raise ControlRejectedError(
+                f"the control loop did not take the request within {self.timeout_s:g} s; "
+                "it is overloaded or stalled — check GET /health, then try again"
+            ) from None
+
+    def _read(self, name: str, fn: Callable[[], T]) -> T:
+        if self.max_age_s <= 0:
+            return self._call(fn)
+        now_s = time.monotonic()
+        kept = self._kept.get(name)
+        if kept is not None and now_s - kept[0] < self.max_age_s:
+            value: T = kept[1]
+            return value
+        value = self._call(fn)
+        self._kept[name] = (now_s, value)
+        return value
+
+    def _write(self, fn: Callable[..., T], *args: Any) -> T:
+        self._kept.clear()
+        try:
+            return self._call(fn, *args)
+        finally:
+            self._kept.clear()
+
+    # ------------------------------------------------------------ read-outs
+    def status(self) -> Status:
+        return self._call(self.control.status)
+
+    def health(self) -> Health:
+        return self._call(self.control.health)
+
+    def metrics(self) -> Sequence[Metric]:
+        return self._read("metrics", lambda: list(self.control.metrics()))
+
+    def latest_jpeg(self) -> JpegFrame | None:
+        return self._read("latest_jpeg", self.control.latest_jpeg)
+
+    def controller(self) -> ControllerName:
+        return self._read("controller", self.control.controller)
+
+    def params(self) -> Params:
+        return self._read("params", self.control.params)
+
+    # ------------------------------------------------------------ intents
+    def select_controller(self, name: ControllerName) -> None:
+        self._write(self.control.select_controller, name)
+
+    def set_params(self, params: Params) -> Params:
+        return self._write(self.control.set_params, params)
+
+    def set_template(self, image: npt.NDArray[np.uint8]) -> None:
+        self._write(self.control.set_template, image)
+
+    def lock_region(self, region: Region | None) -> Region:
+        return self._write(self.control.lock_region, region)
+
+    def end_episode(self) -> None:
+        self._write(self.control.end_episode)
+
+    def centre_servos(self) -> None:
+        self._write(self.control.centre_servos)
+
+    def park_servos(self) -> None:
+        self._write(self.control.park_servos)

@@ -1,0 +1,191 @@
+"""The request gate: the outermost ASGI layer, which refuses on the request head alone.
+
+It sits ahead of everything else (the hot reads, FastAPI and its middleware) and runs, like
+them, on the API server's own thread. In order:
+
+1. **Token**: a request with any method other than GET, HEAD or OPTIONS needs
+   ``Authorization: Bearer <token>``; without it the answer is 401 before one byte of the
+   body is read (and the connection then discards the body, see
+   ``alice.api.connections``), so an unauthenticated client cannot make the server parse a
+   multipart or JSON body at all.
+2. **Declared size**: a ``Content-Length`` over the path's limit is 413 at once, naming the
+   limit and the setting; a malformed one is 400.
+3. **Body**: read up to the limit (chunked bodies too); one byte more is 413.
+4. **Multipart parts**: a multipart body with more than ``max_multipart_parts`` parts (files
+   and fields together) is 413 — counted with one ``bytes.count`` of the boundary, before
+   python-multipart parses anything.
+
+Only then does the request reach the application, with the buffered body replayed.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from alice.api.access import ApiToken
+
+ASGIApp = Callable[..., Any]
+Scope = dict[str, Any]
+Message = dict[str, Any]
+
+READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+NO_TOKEN = "missing or wrong bearer token: send 'Authorization: Bearer <token>'"
+CHALLENGE = (b"www-authenticate", b'Bearer realm="alice"')
+
+
+@dataclass(frozen=True, slots=True)
+class GateLimits:
+    """Body limits: ``template_bytes`` for ``template_path``, ``json_bytes`` elsewhere."""
+
+    json_bytes: int
+    template_bytes: int
+    multipart_parts: int
+    template_path: str = "/template"
+
+    def body_limit(self, path: str) -> tuple[int, str]:
+        """The limit for ``path`` and the setting that sets it."""
+        if path == self.template_path:
+            return self.template_bytes, "[api] max_template_bytes"
+        return self.json_bytes, "[api] max_json_bytes"
+
+
+def _header(scope: Scope, wanted: bytes) -> bytes | None:
+    for name, value in scope.get("headers", ()):
+        if name == wanted:
+            return bytes(value)
+    return None
+
+
+def _boundary(content_type: bytes) -> bytes | None:
+    kind, _, params = content_type.partition(b";")
+    if kind.strip().lower() != b"multipart/form-data":
+        return None
+    for param in params.split(b";"):
+        key, _, value = param.strip().partition(b"=")
+        if key.strip().lower() == b"boundary" and value.strip(b' "'):
+            return value.strip(b' "')
+    return None
+
+
+class RequestGate:
+    """See the module docstring. ``counts`` / ``failures`` are the app's request counters."""
+
+    def __init__(
+        self,
+        app: ASGIApp,
+        *,
+        token: ApiToken,
+        limits: GateLimits,
+        counts: Counter[tuple[str, str, int]],
+        failures: Counter[str],
+        routes: frozenset[str] = frozenset(),
+    ) -> None:
+        self.app = app
+        self.token = token
+        self.limits = limits
+        self.counts = counts
+        self.failures = failures
+        self.routes = routes
+
+    async def __call__(
+        self, scope: Scope, receive: Callable[[], Any], send: Callable[[Message], Any]
+    ) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        method, path = scope["method"], scope["path"]
+        length = _header(scope, b"content-length")
+        chunked = b"chunked" in (_header(scope, b"transfer-encoding") or b"").lower()
+        has_body = chunked or (length is not None and length.strip() not in (b"", b"0"))
+        if method not in READ_METHODS and not self.token.matches(
+            (_header(scope, b"authorization") or b"").decode("latin-1")
+        ):
+            self.failures["auth"] += 1
+            await self._answer(scope, send, 401, NO_TOKEN, close=has_body, extra=[CHALLENGE])
+            return
+        if not has_body:
+            await self.app(scope, receive, send)
+            return
+        limit, setting = self.limits.body_limit(path)
+        if length is not None:
+            text = length.strip()
+            if not text.isdigit():
+                await self._answer(scope, send, 400, "Content-Length is not a number", close=True)
+                return
+            if int(text) > limit:
+                detail = f"request body of {int(text)} bytes exceeds {limit} bytes ({setting})"
+                await self._answer(scope, send, 413, detail, close=True)
+                return
+        body = await self._read(receive, limit)
+        if body is None:
+            return  # the client went away
+        if isinstance(body, str):
+            await self._answer(scope, send, 413, f"{body} ({setting})", close=True)
+            return
+        refusal = self._parts_refusal(scope, body)
+        if refusal is not None:
+            await self._answer(scope, send, 413, refusal, close=False)
+            return
+        replay: list[Message] = [{"type": "http.request", "body": body, "more_body": False}]
+
+        async def replayed() -> Message:
+            if replay:
+                return replay.pop()
+            message: Message = await receive()
+            return message
+
+        await self.app(scope, replayed, send)
+
+    @staticmethod
+    async def _read(receive: Callable[[], Any], limit: int) -> bytes | str | None:
+        """The whole body; a str saying what was exceeded; None if the client left."""
+        chunks: list[bytes] = []
+        total = 0
+        while True:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return None
+            chunk = message.get("body", b"")
+            total += len(chunk)
+            if total > limit:
+                return f"request body exceeds {limit} bytes"
+            chunks.append(chunk)
+            if not message.get("more_body", False):
+                return b"".join(chunks)
+
+    def _parts_refusal(self, scope: Scope, body: bytes) -> str | None:
+        boundary = _boundary(_header(scope, b"content-type") or b"")
+        if boundary is None:
+            return None
+        parts = body.count(b"--" + boundary) - 1  # the closing delimiter ends the last part
+        most = self.limits.multipart_parts
+        if parts <= most:
+            return None
+        return (
+            f"multipart body has {parts} parts (files and fields); at most {most} are "
+            "accepted ([api] max_multipart_parts) — send the template as the one 'file' part"
+        )
+
+    async def _answer(
+        self,
+        scope: Scope,
+        send: Callable[[Message], Any],
+        status: int,
+        detail: str,
+        *,
+        close: bool,
+        extra: list[tuple[bytes, bytes]] | None = None,
+    ) -> None:
+        body = json.dumps({"detail": detail}).encode()
+        headers = [(b"content-type", b"application/json"), (b"content-length", b"%d" % len(body))]
+        headers += extra or []
+        if close:  # the body was not read: the connection discards it and closes
+            headers.append((b"connection", b"close"))
+        await send({"type": "http.response.start", "status": status, "headers": headers})
+        await send({"type": "http.response.body", "body": body})
+        route = scope["path"] if scope["path"] in self.routes else "unmatched"
+        self.counts[(scope["method"], route, status)] += 1
