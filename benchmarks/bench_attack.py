@@ -87,9 +87,24 @@ def rss_mib(pid: int) -> float:
     return float("nan")
 
 
-def cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds of the daemon's main thread (the control loop), its ``api`` thread, and
+    the whole process."""
+    out = {"main": 0.0, "api": 0.0, "all": 0.0}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:
+            continue
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        fields = stat.rsplit(")", 1)[1].split()
+        seconds = (int(fields[11]) + int(fields[12])) / CLK_TCK
+        out["all"] += seconds
+        if task.name == str(pid):
+            out["main"] += seconds
+        elif name == "api":
+            out["api"] += seconds
+    return out
 
 
 # ---------------------------------------------------------------- systemd's side
@@ -422,6 +437,10 @@ async def fuzz(port: int, stop: asyncio.Event, tally: Counter[str]) -> None:
                         method, path, content=body, headers=hdrs, params=params
                     )
                     tally[f"fuzz {answer.status_code // 100}xx"] += 1
+                    if answer.status_code == 503 and b'"components"' in answer.content:
+                        tally["fuzz (of which /health 503: the robot said unhealthy)"] += 1
+                    elif answer.status_code >= 500:  # name it: a 5xx is a bug to look at
+                        tally[f"fuzz 5xx: {method} {path} {answer.text[:120]!r}"] += 1
                 except httpx.HTTPError as exc:
                     tally[f"fuzz {type(exc).__name__}"] += 1
 
@@ -496,6 +515,7 @@ class Window:
     rss_after: float = float("nan")
     tally: Counter[str] = field(default_factory=Counter)
     client_cpu_pct: float = float("nan")
+    daemon_cpu_pct: dict[str, float] = field(default_factory=dict)
     error: str = ""
 
 
@@ -513,7 +533,7 @@ async def run_window(
     window.rss_before = rss_mib(pid)
     before = await scrape(port)
     stop = asyncio.Event()
-    t0, cpu0 = time.monotonic(), time.process_time()
+    t0, cpu0, threads0 = time.monotonic(), time.process_time(), thread_cpu_s(pid)
     tasks = [asyncio.create_task(operator(port, stop, window.probes))]
     if attack is not None:
         tasks.append(asyncio.create_task(attack(port, stop, window.tally)))
@@ -524,7 +544,10 @@ async def run_window(
     for result in results:
         if isinstance(result, BaseException):
             window.error += f"{type(result).__name__}: {result} "
-    window.client_cpu_pct = 100 * (time.process_time() - cpu0) / (time.monotonic() - t0)
+    wall_s = time.monotonic() - t0
+    window.client_cpu_pct = 100 * (time.process_time() - cpu0) / wall_s
+    threads1 = thread_cpu_s(pid)
+    window.daemon_cpu_pct = {k: 100 * (threads1[k] - threads0[k]) / wall_s for k in threads1}
     window.silence_s = notify.longest_silence_s(t0, t1)
     try:
         after = await scrape(port)
@@ -556,18 +579,20 @@ directory = "{tmp / "state"}"
 def table(windows: list[Window]) -> str:
     rows = [
         "| window | missed windows | cycles | lateness p99 | max | longest WATCHDOG=1 silence | "
-        "/status ok | /health ok | park/centre ok | RSS before → after | bench CPU | "
-        "answers to the attacker |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "/status ok | /health ok | park/centre ok | RSS before → after | "
+        "CPU daemon (loop / api) | bench CPU | answers to the attacker |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for w in windows:
         answers = ", ".join(f"{k} ×{n}" for k, n in sorted(w.tally.items()))
+        d = w.daemon_cpu_pct
+        cpu = f"{d['all']:.0f} % ({d['main']:.0f} / {d['api']:.0f})" if d else "–"
         rows.append(
             f"| {w.name} | {w.missed:.0f} | {w.cycles:.0f} | {w.p99_ms:.1f} ms | {w.max_ms} ms | "
             f"{w.silence_s:.2f} s | {Probes.rate(w.probes.status, '200')} | "
             f"{Probes.rate(w.probes.health, '200', 'unhealthy')} | "
             f"{Probes.rate(w.probes.park, '202')} | "
-            f"{w.rss_before:.0f} → {w.rss_after:.0f} MiB | {w.client_cpu_pct:.0f} % | "
+            f"{w.rss_before:.0f} → {w.rss_after:.0f} MiB | {cpu} | {w.client_cpu_pct:.0f} % | "
             f"{answers or '–'}"
             f"{' ERROR ' + w.error if w.error else ''} |"
         )
@@ -616,6 +641,12 @@ async def main(args: argparse.Namespace) -> list[Window]:
             print(table(windows[-1:]).splitlines()[-1], flush=True)
         if args.baseline_at_end:
             windows.append(await run_window("idle again", None, **where))
+        async with httpx.AsyncClient(timeout=10.0) as http:
+            text = (await http.get(f"http://127.0.0.1:{port}/metrics")).text
+        print("API calls on the control loop, whole run:")
+        for line in text.splitlines():
+            if line.startswith(("alice_api_control", "alice_api_connection")):
+                print("  " + line)
     finally:
         alive = proc.returncode is None
         if alive:

@@ -21,7 +21,9 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import socket
+import sys
 import threading
 from collections import Counter
 from collections.abc import AsyncIterator, Iterator, Sequence
@@ -574,6 +576,10 @@ class UvicornApiServer(uvicorn.Server):
 
         def run() -> None:
             name_os_thread("api")
+            if self._settings.thread_nice and sys.platform == "linux":  # per thread on Linux
+                os.setpriority(
+                    os.PRIO_PROCESS, threading.get_native_id(), self._settings.thread_nice
+                )
             error: BaseException | None = None
             try:
                 with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:

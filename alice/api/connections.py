@@ -33,6 +33,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import weakref
 from collections import Counter
 from dataclasses import dataclass
 from enum import IntEnum
@@ -45,6 +46,10 @@ from alice.api.access import ApiToken
 from alice.api.models import ApiSettings
 
 _READS = frozenset({"GET", "HEAD", "OPTIONS"})
+#: A connection that has sent nothing yet is reclaimed only after this long: a burst of new
+#: connections accepted in one loop iteration cannot push out an honest one before its
+#: request has been read.
+MIN_HEAD_AGE_S = 0.05
 _REASONS = {400: "Bad Request", 408: "Request Timeout", 431: "Request Header Fields Too Large"}
 _REASONS |= {503: "Service Unavailable"}
 
@@ -61,7 +66,7 @@ class Phase(IntEnum):
 class ConnectionLimits:
     """The server's connection limits; see :class:`alice.api.models.ApiSettings`."""
 
-    max_connections: int = 64
+    max_connections: int = 512
     max_per_peer: int = 8
     max_requests_in_flight: int = 16
     header_timeout_s: float = 3.0
@@ -105,7 +110,7 @@ class ConnectionBook:
                 f"{self.limits.max_per_peer}, [api] max_connections_per_peer); reuse one"
             )
         if len(self.open) >= self.limits.max_connections:
-            victim = self._reclaimable()
+            victim = self._reclaimable(conn.since_s)
             if victim is None:
                 self.events["refused_full"] += 1
                 return (
@@ -118,14 +123,19 @@ class ConnectionBook:
         self.per_peer[conn.peer] += 1
         return None
 
-    def _reclaimable(self) -> GuardedProtocol | None:
-        oldest_head = None
+    def _reclaimable(self, now_s: float) -> GuardedProtocol | None:
+        """Idle first, then the oldest stalled head, then a lingering one; never one still
+        being answered. A head is stalled once part of it was read and it is still not
+        complete, or once it has been open ``MIN_HEAD_AGE_S`` without a byte."""
+        head = linger = None
         for conn in self.open:
-            if conn.phase in (Phase.IDLE, Phase.LINGER):
+            if conn.phase is Phase.IDLE:
                 return conn
-            if conn.phase is Phase.HEAD and oldest_head is None:
-                oldest_head = conn
-        return oldest_head
+            if conn.phase is Phase.HEAD and head is None and conn.stalled(now_s):
+                head = conn
+            elif conn.phase is Phase.LINGER and linger is None:
+                linger = conn
+        return head or linger
 
     def leave(self, conn: GuardedProtocol) -> None:
         if self.open.pop(conn, 0) is None:
@@ -148,20 +158,30 @@ class _HeadTooLargeError(Exception):
 
 
 class _GuardedTransport:
-    """The connection's transport as uvicorn sees it: ``close`` may linger instead."""
+    """The connection's transport as uvicorn sees it: ``close`` may linger instead.
+
+    It holds its protocol weakly: a protocol ↔ transport cycle per connection would wait for
+    a full garbage collection, and thousands of short connections would pile up until then.
+    """
 
     def __init__(self, real: asyncio.Transport, owner: GuardedProtocol) -> None:
         self._real = real
-        self._owner = owner
+        self._owner = weakref.ref(owner)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._real, name)
 
     def close(self) -> None:
-        self._owner.close_or_linger()
+        owner = self._owner()
+        if owner is None:
+            self._real.close()
+        else:
+            owner.close_or_linger()
 
     def is_closing(self) -> bool:
-        return self._owner.phase >= Phase.LINGER or self._real.is_closing()
+        owner = self._owner()
+        lingering = owner is not None and owner.phase >= Phase.LINGER
+        return lingering or self._real.is_closing()
 
 
 def _busy_app(detail: str) -> Any:
@@ -190,6 +210,7 @@ class GuardedProtocol(HttpToolsProtocol):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.phase = Phase.HEAD
+        self.since_s = self.loop.time()  # when the current phase began
         self.peer = ""
         self._real: asyncio.Transport | None = None
         self._timer: asyncio.TimerHandle | None = None
@@ -203,6 +224,7 @@ class GuardedProtocol(HttpToolsProtocol):
     # ------------------------------------------------------------ connection
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         self._real = transport
+        self.since_s = self.loop.time()
         peer = transport.get_extra_info("peername")
         self.peer = str(peer[0]) if isinstance(peer, tuple) and peer else "unknown"
         refusal = self.book.admit(self)
@@ -230,6 +252,13 @@ class GuardedProtocol(HttpToolsProtocol):
             return
         super().shutdown()
 
+    def stalled(self, now_s: float) -> bool:
+        """In its head, and either part of it was read (yet it is not complete) or nothing
+        came for ``MIN_HEAD_AGE_S``: a client that had its chance."""
+        return self.phase is Phase.HEAD and (
+            self._raw_head_bytes > 0 or now_s - self.since_s >= MIN_HEAD_AGE_S
+        )
+
     def abandon(self) -> None:
         """Close at once (reclaimed for a newer connection)."""
         self._close_now()
@@ -250,6 +279,7 @@ class GuardedProtocol(HttpToolsProtocol):
         real = self._real
         assert real is not None
         self.phase = Phase.LINGER
+        self.since_s = self.loop.time()
         self.book.events["lingering_closes"] += 1
         limits = self.book.limits
         if limits.drain_max_bytes <= 0 or limits.drain_timeout_s <= 0 or not real.can_write_eof():
@@ -318,6 +348,7 @@ class GuardedProtocol(HttpToolsProtocol):
     def _start_head(self) -> None:
         if self.phase is Phase.IDLE:
             self.phase = Phase.HEAD
+            self.since_s = self.loop.time()
             self._arm(self.book.limits.header_timeout_s, self._header_deadline)
         self._raw_head_bytes = 0
 
@@ -378,6 +409,7 @@ class GuardedProtocol(HttpToolsProtocol):
         super().on_response_complete()
         if self.phase is Phase.REQUEST and self._message_complete and not self.pipeline:
             self.phase = Phase.IDLE
+            self.since_s = self.loop.time()
             self._disarm()  # uvicorn's keep-alive timer takes over
 
     # ------------------------------------------------------------ refusals

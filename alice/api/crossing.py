@@ -19,7 +19,7 @@ import asyncio
 import concurrent.futures
 import time
 from collections.abc import Callable, Sequence
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -30,6 +30,7 @@ from alice.control import (
     Health,
     JpegFrame,
     Metric,
+    MetricKind,
     Params,
     Region,
     RobotControl,
@@ -37,6 +38,16 @@ from alice.control import (
 )
 
 T = TypeVar("T")
+
+
+@runtime_checkable
+class PreparesTemplates(Protocol):
+    """A control whose ``set_template`` comes in two halves, so that the costly one (building
+    the locator for the image) runs on the API thread and only the swap on the control loop."""
+
+    def prepare_template(self, image: npt.NDArray[np.uint8]) -> Any: ...
+
+    def install_template(self, prepared: Any) -> None: ...
 
 
 class LoopCrossingControl:
@@ -56,6 +67,9 @@ class LoopCrossingControl:
         self.timeout_s = timeout_s
         self._kept: dict[str, tuple[float, Any]] = {}
         self.crossings = 0
+        # time each kind of call took on the control loop: total and longest (for /metrics)
+        self.loop_s: dict[str, float] = {}
+        self.loop_max_s: dict[str, float] = {}
 
     def _call(self, fn: Callable[..., T], *args: Any) -> T:
         try:
@@ -66,13 +80,19 @@ class LoopCrossingControl:
             return fn(*args)  # already on the control loop (a test, or start-up)
         future: concurrent.futures.Future[T] = concurrent.futures.Future()
 
+        name = getattr(fn, "__name__", "call")
+
         def run() -> None:
             if not future.set_running_or_notify_cancel():
                 return  # the caller gave up waiting: do nothing late
+            t0 = time.perf_counter()
             try:
                 future.set_result(fn(*args))
             except BaseException as exc:  # handed to the caller, raised there
                 future.set_exception(exc)
+            took_s = time.perf_counter() - t0
+            self.loop_s[name] = self.loop_s.get(name, 0.0) + took_s
+            self.loop_max_s[name] = max(self.loop_max_s.get(name, 0.0), took_s)
 
         try:
             self.loop.call_soon_threadsafe(run)
@@ -117,7 +137,39 @@ class LoopCrossingControl:
         return self._call(self.control.health)
 
     def metrics(self) -> Sequence[Metric]:
-        return self._read("metrics", lambda: list(self.control.metrics()))
+        robot = self._read("metrics", lambda: list(self.control.metrics()))
+        return [*robot, *self._own_metrics()]
+
+    def _own_metrics(self) -> list[Metric]:
+        out = [
+            Metric(
+                "alice_api_control_calls_total",
+                "robot calls the API thread handed to the control loop",
+                MetricKind.COUNTER,
+                float(self.crossings),
+            )
+        ]
+        for name, total_s in sorted(self.loop_s.items()):
+            labels = {"call": name}
+            out.append(
+                Metric(
+                    "alice_api_control_loop_seconds_total",
+                    "control-loop time spent in the API's robot calls",
+                    MetricKind.COUNTER,
+                    total_s,
+                    labels,
+                )
+            )
+            out.append(
+                Metric(
+                    "alice_api_control_loop_max_ms",
+                    "longest API robot call on the control loop",
+                    MetricKind.GAUGE,
+                    self.loop_max_s.get(name, 0.0) * 1e3,
+                    labels,
+                )
+            )
+        return out
 
     def latest_jpeg(self) -> JpegFrame | None:
         return self._read("latest_jpeg", self.control.latest_jpeg)
@@ -136,7 +188,11 @@ class LoopCrossingControl:
         return self._write(self.control.set_params, params)
 
     def set_template(self, image: npt.NDArray[np.uint8]) -> None:
-        self._write(self.control.set_template, image)
+        if isinstance(self.control, PreparesTemplates):
+            prepared = self.control.prepare_template(image)  # here, on the API thread
+            self._write(self.control.install_template, prepared)
+        else:
+            self._write(self.control.set_template, image)
 
     def lock_region(self, region: Region | None) -> Region:
         return self._write(self.control.lock_region, region)

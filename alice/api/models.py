@@ -39,7 +39,7 @@ class ApiSettings(BaseModel):
     stream_fps: float = Field(10.0, gt=0.0, le=30.0, description="MJPEG frames per second")
     max_stream_clients: int = Field(4, ge=1, le=64)
     max_connections: int = Field(
-        64,
+        512,
         ge=4,
         le=1024,
         description="open connections at most; at the cap a new one first reclaims an idle "
@@ -77,8 +77,15 @@ class ApiSettings(BaseModel):
         "discard up to this much of it so the client sees the answer, not a reset",
     )
     drain_timeout_s: float = Field(5.0, ge=0.0, le=60.0, description="…for at most this long")
+    thread_nice: int = Field(
+        0,
+        ge=0,
+        le=19,
+        description="nice value of the API thread (and the decode threads it starts); "
+        "higher lets the kernel favour the control loop under CPU contention",
+    )
     switch_interval_ms: float = Field(
-        1.0,
+        0.2,
         ge=0.0,
         le=100.0,
         description="sys.setswitchinterval while the API thread runs (0 = Python's 5 ms): how "

@@ -35,7 +35,7 @@ from alice.messages import Frame
 from alice.service.controller_bank import ControllerBank
 from alice.service.coverage import CoverageUpdater, ProcessCoveragePool
 from alice.service.gc_pauses import GcPauses
-from alice.service.target_stage import TargetStage
+from alice.service.target_stage import PreparedTemplate, TargetStage
 from alice.servo.limits import us_to_steps
 from alice.servo.protocol import Channel, ParkMode
 from alice.servo.scheduler import LATENESS_BUCKETS_MS, ServoScheduler
@@ -342,6 +342,14 @@ class Robot:
     # ---------------------------------------------------------------- target
     def set_template(self, image: npt.NDArray[np.uint8]) -> None:
         self.parts.target.set_template_image(image)
+
+    def prepare_template(self, image: npt.NDArray[np.uint8]) -> PreparedTemplate:
+        """``set_template`` in two halves: this one on any thread (the API's)…"""
+        return self.parts.target.prepare_template(image)
+
+    def install_template(self, prepared: PreparedTemplate) -> None:
+        """…and this one on the control loop (``alice.api.crossing``)."""
+        self.parts.target.install_template(prepared)
 
     def lock_region(self, region: Region | None) -> Region:
         item = self.parts.frames.peek()

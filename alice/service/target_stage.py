@@ -9,6 +9,7 @@ frame and is run off the event loop by the daemon.
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -22,6 +23,16 @@ from alice.vision.grey_level_locator import GreyLevelLocator
 from alice.vision.locator import Locator, LostHysteresis
 from alice.vision.template import Region, Template, centre_region, load_template, lock_on
 from alice.vision.template_locator import TemplateLocator
+
+
+@dataclass(frozen=True, slots=True)
+class PreparedTemplate:
+    """A template and its locator, built off the control loop for ``decimation`` / ``method``."""
+
+    template: Template
+    locator: Locator | None
+    decimation: int
+    method: LocatorMethod
 
 
 class TargetStage:
@@ -41,29 +52,44 @@ class TargetStage:
     def has_template(self) -> bool:
         return self._template is not None
 
-    def _rebuild(self) -> None:
-        if self._template is None:
-            self._locator = None
-            return
+    def _build(self, template: Template, decimation: int, method: LocatorMethod) -> Locator:
         s = self.settings
         hysteresis = LostHysteresis(s.lose_below, s.regain_above)
-        locator: Locator
-        if self.method == "grey":
-            locator = GreyLevelLocator(self._template, self.decimation, hysteresis=hysteresis)
-        else:
-            locator = TemplateLocator(
-                self._template,
-                self.decimation,
-                hysteresis=hysteresis,
-                search_radius_px=s.search_radius_px,
-            )
+        if method == "grey":
+            return GreyLevelLocator(template, decimation, hysteresis=hysteresis)
+        return TemplateLocator(
+            template, decimation, hysteresis=hysteresis, search_radius_px=s.search_radius_px
+        )
+
+    def _rebuild(self) -> None:
+        locator = None
+        if self._template is not None:
+            locator = self._build(self._template, self.decimation, self.method)
         with self._lock:
             self._locator = locator
 
     def set_template_image(self, image: npt.NDArray[np.uint8]) -> None:
         """Track ``image`` (BGR or grey, camera resolution) from the next frame on."""
-        self._template = lock_on(image, Region(0, 0, image.shape[1], image.shape[0]))
-        self._rebuild()
+        self.install_template(self.prepare_template(image))
+
+    def prepare_template(self, image: npt.NDArray[np.uint8]) -> PreparedTemplate:
+        """The costly half of :meth:`set_template_image` (4–23 ms for a 640×480 template:
+        the SSD matcher's set-up), safe to run on any thread: it changes nothing here."""
+        template = lock_on(image, Region(0, 0, image.shape[1], image.shape[0]))
+        decimation, method = self.decimation, self.method
+        return PreparedTemplate(
+            template, self._build(template, decimation, method), decimation, method
+        )
+
+    def install_template(self, prepared: PreparedTemplate) -> None:
+        """Track a prepared template from the next frame on (rebuilt here only if the
+        decimation or locator changed since it was prepared)."""
+        self._template = prepared.template
+        if (prepared.decimation, prepared.method) != (self.decimation, self.method):
+            self._rebuild()
+            return
+        with self._lock:
+            self._locator = prepared.locator
 
     def lock_on_frame(self, frame: Frame | None, region: ApiRegion | None) -> ApiRegion:
         """Cut the template from ``frame`` at ``region`` (default: the centred lock-on box)."""

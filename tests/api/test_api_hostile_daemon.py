@@ -214,6 +214,7 @@ def test_park_and_health_get_through_while_every_slot_is_held(daemon: Daemon) ->
         thread.start()
     for _ in range(MAX_CONNECTIONS):
         assert held.acquire(timeout=10), "the hostile connections could not all be opened"
+    time.sleep(0.2)  # older than MIN_HEAD_AGE_S: stalled connections, as slowloris keeps them
     with httpx.Client(base_url=daemon.url, timeout=10) as viewer:
         streams = [viewer.stream("GET", "/stream.mjpg") for _ in range(IN_FLIGHT)]
         for stream in streams:  # every request slot is now busy for as long as they last
