@@ -9,6 +9,8 @@ WATCHDOG=1), ``WATCHDOG_USEC`` is set (``--watchdog-usec``, default 1 s, so the 
 every 0.5 s and a silence can be seen with half a second's resolution; the shipped unit's
 ``WatchdogSec=3s`` pings every 1.5 s), the API token comes from ``ALICE_API_TOKEN``.
 ``--source-tree`` runs the daemon from another checkout (``PYTHONPATH``), for before/after.
+``--client-nice 19`` lowers this process's own priority once the daemon runs, so the
+attackers' CPU (on the robot: another machine's) competes less with the daemon's.
 
 Then one window of ``--seconds`` with no attack (the baseline) and one window of the same
 length per attack, each followed by a short recovery. In every window an "operator" on
@@ -619,6 +621,8 @@ async def main(args: argparse.Namespace) -> list[Window]:
         *cmd, "--log-level", "ERROR", stdout=asyncio.subprocess.DEVNULL, env=env, cwd=tmp
     )
     windows: list[Window] = []
+    if args.client_nice:  # after the daemon started: it keeps nice 0
+        os.nice(args.client_nice)
     try:
         deadline = time.monotonic() + 90
         while not notify.ready.is_set():
@@ -667,6 +671,13 @@ if __name__ == "__main__":
     parser.add_argument("--set", action="append", default=[], help="ALICE_X__Y=value")
     parser.add_argument("--baseline-at-end", action="store_true", help="a second idle window")
     parser.add_argument("--json", default="", help="write the windows here too")
+    parser.add_argument(
+        "--client-nice",
+        type=int,
+        default=0,
+        help="nice value of this process (attackers and operator) once the daemon runs: on the "
+        "robot the attacker's CPU is another machine's, here it shares the daemon's 2 cores",
+    )
     args = parser.parse_args()
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     print(f"{started}; {platform.machine()}, {os.cpu_count()} cpu, load {os.getloadavg()}")

@@ -464,6 +464,7 @@ def _gated(app: FastAPI, settings: ApiSettings) -> RequestGate:
         json_bytes=settings.max_json_bytes,
         template_bytes=app.state.template_limit_bytes,
         multipart_parts=settings.max_multipart_parts,
+        template_interval_s=settings.template_upload_interval_s,
     )
     return RequestGate(
         hot,

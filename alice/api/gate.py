@@ -15,6 +15,10 @@ them, on the API server's own thread. In order:
    and fields together) is 413 — counted with one ``bytes.count`` of the boundary, before
    python-multipart parses anything.
 
+Template uploads, even with the token, are taken one at a time and at most one per
+``template_interval_s``: each costs the API thread ~10 ms of locator set-up and a decode, and
+an operator needs one now and then; another one meanwhile is 429 on its headers.
+
 Only then does the request reach the application, with the buffered body replayed.
 """
 
@@ -49,6 +53,7 @@ class GateLimits:
     json_bytes: int
     template_bytes: int
     multipart_parts: int
+    template_interval_s: float = 0.0
     template_path: str = "/template"
 
     def body_limit(self, path: str) -> tuple[int, str]:
@@ -131,6 +136,8 @@ class RequestGate:
         self.failures = failures
         self.routes = routes
         self.memory = MemoryTrim()
+        self._template_busy = False
+        self._template_next_s = 0.0
 
     async def __call__(
         self, scope: Scope, receive: Callable[[], Any], send: Callable[[Message], Any]
@@ -148,9 +155,51 @@ class RequestGate:
             self.failures["auth"] += 1
             await self._answer(scope, send, 401, NO_TOKEN, close=has_body, extra=[CHALLENGE])
             return
+        if method == "POST" and path == self.limits.template_path:
+            await self._one_template_at_a_time(scope, receive, send, has_body=has_body)
+            return
+        await self._checked(scope, receive, send, has_body=has_body)
+
+    async def _one_template_at_a_time(
+        self,
+        scope: Scope,
+        receive: Callable[[], Any],
+        send: Callable[[Message], Any],
+        *,
+        has_body: bool,
+    ) -> None:
+        now_s = time.monotonic()
+        if self._template_busy or now_s < self._template_next_s:
+            wait_s = max(self._template_next_s - now_s, self.limits.template_interval_s)
+            detail = (
+                "another template upload is being handled or was just taken; one is accepted "
+                f"per {self.limits.template_interval_s:g} s ([api] template_upload_interval_s) "
+                f"— retry in {wait_s:.1f} s"
+            )
+            retry = (b"retry-after", b"%d" % max(1, round(wait_s)))
+            await self._answer(scope, send, 429, detail, close=has_body, extra=[retry])
+            return
+        self._template_busy = True
+        try:
+            await self._checked(scope, receive, send, has_body=has_body)
+        finally:
+            self._template_busy = False
+            self._template_next_s = time.monotonic() + self.limits.template_interval_s
+
+    async def _checked(
+        self,
+        scope: Scope,
+        receive: Callable[[], Any],
+        send: Callable[[Message], Any],
+        *,
+        has_body: bool,
+    ) -> None:
+        """Size and part limits, then the application."""
+        path = scope["path"]
         if not has_body:
             await self.app(scope, receive, send)
             return
+        length = _header(scope, b"content-length")
         limit, setting = self.limits.body_limit(path)
         if length is not None:
             text = length.strip()

@@ -69,6 +69,13 @@ class ApiSettings(BaseModel):
     max_multipart_parts: int = Field(
         4, ge=1, le=1000, description="parts of a multipart body, files and fields (413 beyond)"
     )
+    template_upload_interval_s: float = Field(
+        0.5,
+        ge=0.0,
+        le=60.0,
+        description="template uploads are taken one at a time and at most one per this "
+        "(429 otherwise), token or not: each costs ~10 ms of locator set-up",
+    )
     drain_max_bytes: int = Field(
         64 * 1024 * 1024,
         ge=0,

@@ -178,6 +178,7 @@ def served() -> Iterator[Served]:
         stream_fps=30.0,
         max_stream_clients=2,
         snapshot_max_age_s=0.0,  # tests change the fake robot directly and read at once
+        template_upload_interval_s=0.0,  # uploads back to back (the pacing: test_api_limits)
     )
     robot = FakeRobot()
     server, thread = serve_in_thread(robot, api_settings)
