@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from alice.control import Metric, MetricKind
+from alice.servo.scheduler import LATENESS_BUCKETS_MS
 
 if TYPE_CHECKING:
     from alice.service.robot import RobotParts
@@ -42,6 +43,12 @@ def robot_metrics(p: RobotParts) -> list[Metric]:
             sched.lateness_percentile_s(99) * 1e3,
         ),
         Metric(
+            "alice_servo_lateness_max_ms",
+            "latest servo cycle since start",
+            gauge,
+            sched.max_lateness_s * 1e3,
+        ),
+        Metric(
             "alice_link_rx_crc_errors_total",
             "frames from the PIC rejected by their CRC",
             counter,
@@ -68,6 +75,16 @@ def robot_metrics(p: RobotParts) -> list[Metric]:
             p.pool.restarts,
         ),
     ]
+    for bound_ms, n in zip(LATENESS_BUCKETS_MS, sched.lateness_le, strict=True):
+        out.append(
+            Metric(
+                "alice_servo_lateness_bucket_total",
+                "servo cycles whose lateness was at most le_ms (cumulative histogram)",
+                counter,
+                n,
+                {"le_ms": f"{bound_ms:g}"},
+            )
+        )
     for status, n in p.updater.counts.items():
         out.append(
             Metric(

@@ -45,7 +45,9 @@ LEARNING_NAMES = {
 
 @pytest.fixture(scope="module")
 def served() -> Iterator[tuple[str, FakeRobot]]:
-    api_settings = ApiSettings(port=0, token=SecretStr(TOKEN), snapshot_max_age_s=0.0)
+    api_settings = ApiSettings(
+        port=0, token=SecretStr(TOKEN), snapshot_max_age_s=0.0, template_upload_interval_s=0.0
+    )
     robot = FakeRobot()
     server, thread = serve_in_thread(robot, api_settings)
     yield f"http://127.0.0.1:{server.bound_port}", robot

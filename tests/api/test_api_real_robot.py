@@ -51,7 +51,9 @@ async def real(tmp_path: Path) -> AsyncIterator[RealRobot]:
             "store": {"directory": str(tmp_path / "state"), "load_at_start": False},
         }
     )
-    api = ApiSettings(port=0, token=SecretStr(TOKEN), snapshot_max_age_s=0.0)
+    api = ApiSettings(
+        port=0, token=SecretStr(TOKEN), snapshot_max_age_s=0.0, template_upload_interval_s=0.0
+    )
     pool = ProcessCoveragePool(settings.coverage.start_method)  # never started: no episodes
     async with (
         open_devices(settings) as devices,
