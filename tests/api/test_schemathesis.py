@@ -76,6 +76,7 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningDaemon]:
         f"""
 [api]
 port = {free_port()}
+template_upload_interval_s = 0.0  # uploads back to back here; the pacing: test_api_limits.py
 
 [telemetry]
 robot_id = "schemathesis"
