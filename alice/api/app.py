@@ -278,9 +278,15 @@ def _target_routes(app: FastAPI, control: RobotControl, settings: ApiSettings, g
     async def post_template(
         # a default, not ``Annotated``: these annotations are strings resolved in the
         # module's globals, where ``file_doc`` does not exist
+        request: Request,
         file: bytes = File(description=file_doc, json_schema_extra={"x-image": image_rule}),
     ) -> TemplateAccepted:
         """Upload the template the locator searches for (see ``file`` for what it must be)."""
+        extra = sorted(set((await request.form()).keys()) - {"file"})  # parsed once, cached
+        if extra:
+            raise _unprocessable(
+                ("body", extra[0]), f"unexpected part {extra[0]!r}: send only the 'file' part"
+            )
         status = control.status()
         max_w = min(settings.max_template_px, status.frame_width_px or settings.max_template_px)
         max_h = min(settings.max_template_px, status.frame_height_px or settings.max_template_px)
@@ -606,7 +612,27 @@ def create_app(
     _schema_routes(app)
     _docs_routes(app)
     _allow_routes(app)  # last: it looks at every route above
+    _close_multipart_bodies(app, settings)
     return app
+
+
+def _close_multipart_bodies(app: FastAPI, settings: ApiSettings) -> None:
+    """The schema says what the gate enforces: a multipart body has only its named parts
+    (``additionalProperties: false``; the gate refuses more than ``max_multipart_parts``)."""
+    base = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = base()
+            for name, body in schema.get("components", {}).get("schemas", {}).items():
+                if name.startswith("Body_post_"):
+                    body["additionalProperties"] = False
+                    body["maxProperties"] = min(
+                        len(body.get("properties", {})), settings.max_multipart_parts
+                    )
+        return app.openapi_schema or base()
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def _gated(app: FastAPI, settings: ApiSettings) -> RequestGate:

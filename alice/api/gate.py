@@ -218,7 +218,7 @@ class RequestGate:
             return
         refusal = self._parts_refusal(scope, body)
         if refusal is not None:
-            await self._answer(scope, send, 413, refusal, close=False)
+            await self._answer(scope, send, 422, refusal, close=False)  # the body, not its size
             return
         replay: list[Message] = [{"type": "http.request", "body": body, "more_body": False}]
 
@@ -273,7 +273,11 @@ class RequestGate:
         close: bool,
         extra: list[tuple[bytes, bytes]] | None = None,
     ) -> None:
-        body = json.dumps({"detail": detail}).encode()
+        if status == 422:  # the same shape as every other 422 (FastAPI's validation body)
+            error = {"loc": ["body"], "msg": detail, "type": "value_error"}
+            body = json.dumps({"detail": [error], "message": f"body: {detail}"}).encode()
+        else:
+            body = json.dumps({"detail": detail}).encode()
         headers = [(b"content-type", b"application/json"), (b"content-length", b"%d" % len(body))]
         headers += extra or []
         if close:  # the body was not read: the connection discards it and closes

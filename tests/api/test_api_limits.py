@@ -72,7 +72,7 @@ def test_a_declared_oversized_body_is_413_before_it_is_sent(
     assert b"10000000 bytes exceeds 65536 bytes ([api] max_json_bytes)" in answer
 
 
-def test_too_many_multipart_parts_are_413_even_with_the_token(
+def test_too_many_multipart_parts_are_422_even_with_the_token(
     limited: tuple[int, FakeRobot],
 ) -> None:
     port, robot = limited
@@ -81,10 +81,26 @@ def test_too_many_multipart_parts_are_413_even_with_the_token(
     fields = {f"f{i}": "x" for i in range(10)}
     with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as api:
         answer = api.post("/template", files=files, data=fields, headers=AUTH)
-    assert answer.status_code == 413, answer.text
-    assert "11 parts" in answer.json()["detail"]
-    assert "max_multipart_parts" in answer.json()["detail"]
+    assert answer.status_code == 422, answer.text
+    assert "11 parts" in answer.json()["message"]
+    assert "max_multipart_parts" in answer.json()["detail"][0]["msg"]
     assert robot.templates == []
+
+
+def test_a_template_upload_takes_only_its_file_part(limited: tuple[int, FakeRobot]) -> None:
+    # The schema says additionalProperties: false; a part the route does not know is a 422
+    # naming it, and the template is not taken.
+    port, robot = limited
+    robot.reset()
+    files = {"file": ("t.png", png_bytes(template_image()), "image/png")}
+    with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as api:
+        answer = api.post("/template", files=files, data={"colour": "red"}, headers=AUTH)
+        schema = api.get("/openapi.json").json()["components"]["schemas"]
+    assert answer.status_code == 422, answer.text
+    assert "unexpected part 'colour'" in answer.json()["message"]
+    assert robot.templates == []
+    body = schema["Body_post_template_template_post"]
+    assert body["additionalProperties"] is False and body["maxProperties"] == 1
 
 
 @pytest.mark.parametrize("authorised", [True, False], ids=["413-with-token", "401-without"])
