@@ -28,6 +28,7 @@ from alice.servo.serial_link import SerialLink
 from alice.sim.sim_camera import SimCamera
 from alice.sim.sim_capture import SOURCE_TEXT, FaultSwitch, sim_capture_opener
 from alice.sim.trajectories import circle_path, diamond_path, random_walk_draws, random_walks
+from alice.sim.truth import NoisyTarget, TruthRecorder
 from alice.sim.virtual_pic import VirtualPic
 from alice.vision.camera import Camera
 from alice.vision.opencv_camera import OpenCvCamera
@@ -77,6 +78,10 @@ class SimTarget:
         self._path = target_path(sim, n_moves) * full_px_per_step
         self._clock = clock
         self._t0_s: float | None = None
+
+    def started_s(self) -> float | None:
+        """When the path started (the first call), or None before it."""
+        return self._t0_s
 
     def __call__(self) -> tuple[float, float]:
         now_s = self._clock.now_s()
@@ -150,11 +155,26 @@ async def open_devices(
         if settings.devices.camera == "sim":
             positions = pic.positions_us if pic is not None else _reported_positions(link, settings)
             target = SimTarget(settings.sim, settings.loop.full_px_per_servo_step, clock)
+            pose = servo_pose(positions, settings)
+            px_scale = float(settings.vision.decimation)  # full-resolution px per processed px
+            drawn: PoseFn = target
+            if settings.sim.noise_px > 0:
+                drawn = NoisyTarget(
+                    target,
+                    settings.sim.noise_px,
+                    settings.sim.noise_probability,
+                    px_scale,
+                    settings.sim.seed,
+                )
             # Built on a worker thread: the first SimCamera renders its scene (~0.2 s), and the
             # link is already up — a loop blocked that long trips the PIC's 250 ms watchdog.
-            sim_camera = await asyncio.to_thread(
-                SimCamera, servo_pose(positions, settings), target, settings.sim.camera, clock
-            )
+            sim_camera = await asyncio.to_thread(SimCamera, pose, drawn, settings.sim.camera, clock)
+            if settings.sim.truth_file is not None:
+                truth = TruthRecorder(
+                    settings.sim.truth_file, target, pose, target.started_s, px_scale
+                )
+                truth.start()
+                stack.callback(truth.stop)
             camera = sim_camera
             stack.push_async_callback(sim_camera.aclose)
             if settings.sim.camera_fault_file is not None:

@@ -70,6 +70,18 @@ class SimSettings(BaseModel):
         description="fault switch (alice/sim/sim_capture.py): frames then go through the real"
         " camera supervision ([devices.opencv] limits) and the file's word injects a fault",
     )
+    # For `alice experiment rig` (alice/sim/truth.py); the daemon itself never reads them.
+    truth_file: Path | None = Field(
+        default=None, description="write the true target offset every 20 ms to this CSV"
+    )
+    noise_px: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=50.0,
+        description="Table I Noise column: draw the target"
+        " displaced by round(noise_px·u) processed px per axis, u ~ U[-1, 1], in a frame",
+    )
+    noise_probability: float = Field(default=0.5, ge=0.0, le=1.0, description="per frame")
 
 
 class VisionSettings(BaseModel):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import cast
@@ -49,6 +50,13 @@ class SimCameraSettings(BaseModel):
     noise_sigma: float = Field(default=0.0, ge=0.0, le=64.0)
     blur_sigma_px: float = Field(default=0.0, ge=0.0, le=16.0)
     seed: int = 0
+    delay_frames: int = Field(
+        default=0,
+        ge=0,
+        le=30,
+        description="latency: each frame shows the view this many"
+        " frames earlier, stamped when delivered (as a camera's pipeline would)",
+    )
 
 
 class SimCamera:
@@ -77,12 +85,15 @@ class SimCamera:
         self._last: Frame | None = None
         self._closed = False
         self._executor: ThreadPoolExecutor | None = None  # made by the first wait_frame
+        self._pipeline: deque[BgrImage] | None = None  # frames in flight (delay_frames)
 
     # -- the Camera protocol ------------------------------------------------------------
     def read(self) -> Frame:
         """Render the view now (about 1 ms at 640×480, see docs/BENCHMARKS.md)."""
         t_s = self._clock.now_s()
         image = self.render(self._pose(), self._target(), t_s)
+        if self.settings.delay_frames:
+            image = self._delayed(image)
         self._seq += 1
         self._last = Frame(image, self._seq, t_s)
         return self._last
@@ -119,6 +130,13 @@ class SimCamera:
 
     async def __aexit__(self, *exc: object) -> None:
         await self.aclose()
+
+    def _delayed(self, image: BgrImage) -> BgrImage:
+        """The frame rendered ``delay_frames`` reads ago (the first one until there is one)."""
+        if self._pipeline is None:
+            self._pipeline = deque(maxlen=self.settings.delay_frames + 1)
+        self._pipeline.append(image)
+        return self._pipeline[0]
 
     # -- rendering ------------------------------------------------------------------------
     def image_position(
