@@ -86,12 +86,38 @@ def _common(parser: argparse.ArgumentParser, default_seeds: int, default_out: st
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="experiment", required=True, metavar="{table1,sweep}")
+    sub = parser.add_subparsers(dest="experiment", required=True, metavar="{table1,rig,sweep}")
     t1 = sub.add_parser("table1", help="reproduce Table I (7 algorithms × 5 columns)")
     _common(t1, 5, "out/table1")
     t1.add_argument("--perception", choices=PERCEPTIONS, default="geometric")
     t1.add_argument("--algorithms", help=f"comma-separated subset of: {', '.join(ALGORITHM_NAMES)}")
     t1.add_argument("--columns", help=f"comma-separated subset of: {', '.join(COLUMN_NAMES)}")
+    rig = sub.add_parser(
+        "rig", help="Table I cells through the real `alice run --sim` daemon, in real time"
+    )
+    rig.add_argument("--seeds", type=_positive_int, default=1, help="seeds per cell")
+    rig.add_argument("--first-seed", type=int, default=0, help="seeds run first..first+N-1")
+    rig.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=1,
+        help="daemons side by side (each checked for missed servo windows)",
+    )
+    rig.add_argument("--algorithms", default="classical,actor_critic,q_learning")
+    rig.add_argument("--columns", default="1min,5min,noise")
+    rig.add_argument("--duration", type=float, help="seconds per run instead of the column's")
+    rig.add_argument("--fps", type=float, default=30.0, help="base camera frame rate")
+    rig.add_argument("--delay-frames", type=int, default=0, help="base camera latency, frames")
+    rig.add_argument("--servo-speed", type=float, default=6000.0, help="base servo µs/s")
+    rig.add_argument(
+        "--knob",
+        action="append",
+        default=[],
+        metavar="NAME=V1,V2",
+        help="sweep one knob (fps, delay_frames, servo_speed) around the base, one at a time"
+        " (repeatable)",
+    )
+    rig.add_argument("--out", type=Path, default=Path("out/rig"), help="output directory")
     sw = sub.add_parser("sweep", help="a sensitivity study or the long runs")
     sw.add_argument("name", choices=[*sweeps.SWEEPS, "all"], help="which study")
     _common(sw, 5, "out/sweeps")
@@ -278,9 +304,78 @@ def _print_claims(console: Console, claims: Sequence[Any]) -> None:
     console.print(table)
 
 
+def run_rig(args: argparse.Namespace) -> int:
+    from alice.experiments import rig
+
+    algorithms = [
+        parse_algorithm(a) for a in _subset(args.algorithms, ALGORITHM_NAMES, "algorithms")
+    ]
+    columns = _subset(args.columns, COLUMN_NAMES, "columns")
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    base = rig.Knobs(args.fps, args.delay_frames, args.servo_speed)
+    variations: dict[str, list[float]] = {}
+    for item in args.knob:
+        name, sep, values = item.partition("=")
+        try:
+            variations[name.strip()] = [float(v) for v in values.split(",") if v.strip()]
+        except ValueError:
+            raise ConfigError(f"--knob expects NAME=V1,V2 (numbers), got {item!r}") from None
+        if not sep or not variations[name.strip()]:
+            raise ConfigError(f"--knob expects NAME=V1,V2, got {item!r}")
+    try:
+        knobs = rig.one_at_a_time(base, variations)
+    except rig.RigError as exc:
+        raise ConfigError(str(exc)) from None
+    specs = rig.plan(algorithms, columns, seeds, knobs=knobs, duration_s=args.duration, base=base)
+    command = "alice experiment " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    config = {
+        "experiment": "rig",
+        "seeds": seeds,
+        "base_knobs": {
+            "fps": base.fps,
+            "delay_frames": base.delay_frames,
+            "servo_speed": base.servo_speed,
+        },
+        "knobs": [k.label(base) or "base" for k in knobs],
+        "duration_s": args.duration,
+        "jobs": args.jobs,
+        "timing": {"truth_period_s": 0.020, "window_s": rig.WINDOW_S},
+    }
+    console = Console()
+    start_s = time.perf_counter()
+    done: list[rig.RigResult] = []
+
+    def on_result(result: rig.RigResult) -> None:
+        done.append(result)
+        order = {id(s): i for i, s in enumerate(specs)}
+        done.sort(key=lambda r: order.get(id(r.spec), 0))
+        rig.write_rig(args.out, done, config, command, time.perf_counter() - start_s)
+        flag = f" [red]FLAGGED: {'; '.join(result.flags)}[/]" if result.flagged else ""
+        console.print(
+            f"[{len(done)}/{len(specs)}] {result.record.algorithm} {result.record.column} "
+            f"seed {result.record.seed}: {result.record.rms_px:.2f} px (telemetry "
+            f"{result.telemetry_rms_px:.2f}), {result.timing.steps_per_s:.1f} steps/s, "
+            f"{result.timing.missed_windows} missed windows{flag}"
+        )
+
+    total_s = sum(s.run_s for s in specs)
+    console.print(
+        f"rig: {len(specs)} runs, {total_s / 60:.1f} min of real time at --jobs {args.jobs}"
+    )
+    results = rig.run_all(specs, jobs=args.jobs, on_result=on_result)
+    wall_s = time.perf_counter() - start_s
+    if results:
+        path = rig.write_rig(args.out, results, config, command, wall_s)
+        print_table([r.record for r in results], console, "rig — RMS px (mean ± sd)")
+        console.print(f"{len(results)}/{len(specs)} runs in {wall_s / 60:.1f} min; wrote {path}")
+    return 0 if len(results) == len(specs) else 1
+
+
 def run(args: argparse.Namespace) -> int:
     if args.experiment == "table1":
         return run_table1(args)
+    if args.experiment == "rig":
+        return run_rig(args)
     params = learning_params(args.config, args.overrides)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     names = list(sweeps.SWEEPS) if args.name == "all" else [args.name]
