@@ -1,0 +1,147 @@
+"""``alice experiment rig``: the metric, the flags, the sim's truth pieces, and one real run.
+
+The last test runs the real ``alice run --sim`` daemon for 20 s (classical, the circle) and
+checks that the rig's true-offset error agrees with the same metric computed from the
+daemon's own telemetry (its Zenoh state stream of perceived offsets) of that run.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from alice.experiments import rig
+from alice.learning.params import Algorithm
+from alice.sim.sim_camera import SimCamera, SimCameraSettings
+from alice.sim.tracking_error import windowed_rms
+from alice.sim.truth import NoisyTarget
+
+
+def test_windowed_metric_is_table_one_metric_on_a_regular_grid() -> None:
+    rng = np.random.default_rng(1)
+    offsets = rng.normal(0.0, 3.0, (500, 2))
+    t = 100.0 + 0.02 * np.arange(500)
+    rms, euclid, windows = rig.windowed_metric(t, offsets, 100.0, 10.0)
+    expected = windowed_rms(offsets[None], 50)[0]
+    np.testing.assert_allclose(windows, expected, rtol=1e-9)
+    assert rms == pytest.approx(expected.mean())
+    assert euclid == pytest.approx(np.sqrt((offsets**2).sum(axis=1).mean()))
+
+
+def test_windowed_metric_ignores_samples_outside_the_run() -> None:
+    t = np.array([9.99, 10.0, 10.5, 11.2, 20.0])
+    offsets = np.array([[100.0, 0.0], [2.0, 0.0], [2.0, 0.0], [4.0, 0.0], [100.0, 0.0]])
+    rms, _, windows = rig.windowed_metric(t, offsets, 10.0, 2.0)
+    np.testing.assert_allclose(windows, [np.sqrt(2.0), np.sqrt(8.0)])
+    assert rms == pytest.approx((np.sqrt(2.0) + np.sqrt(8.0)) / 2)
+
+
+def _health(t_s: float, missed: int) -> dict[str, object]:
+    return {"t_s": t_s, "components": {"servo": {"counters": {"missed_windows": missed}}}}
+
+
+def test_missed_windows_during_the_run_flag_it_and_start_up_ones_do_not() -> None:
+    spec = rig.RigSpec(Algorithm.CLASSICAL, "1min", 0, duration_s=4.0)
+    t = 50.0 + 0.02 * np.arange(200)
+    truth = np.zeros((200, 7))
+    truth[:, 0] = t
+    truth[:, 1] = 1.0
+    states = [{"t_s": float(x), "offset_x_px": 1.0, "offset_y_px": 0.0} for x in t[::2]]
+    clean = rig.summarise(
+        spec, truth, states=states, healths=[_health(49.5, 3), _health(54.0, 3)], episodes=[]
+    )
+    assert not clean.flagged
+    assert clean.timing.missed_windows == 0 and clean.timing.missed_windows_total == 3
+    assert clean.record.rms_px == pytest.approx(np.sqrt(0.5))
+    assert clean.telemetry_rms_px == pytest.approx(np.sqrt(0.5))
+    missed = rig.summarise(
+        spec, truth, states=states, healths=[_health(49.5, 3), _health(54.0, 5)], episodes=[]
+    )
+    assert missed.flagged and missed.timing.missed_windows == 2
+    assert "2 servo windows missed" in missed.flags[0]
+
+
+def test_one_knob_at_a_time_varies_each_knob_around_the_base() -> None:
+    base = rig.Knobs()
+    knobs = rig.one_at_a_time(base, {"fps": [15, 30], "delay_frames": [2]})
+    assert knobs == [base, rig.Knobs(fps=15.0), rig.Knobs(delay_frames=2)]
+    assert [k.label(base) for k in knobs] == ["", "fps=15", "delay_frames=2"]
+    with pytest.raises(rig.RigError):
+        rig.one_at_a_time(base, {"exposure": [1]})
+
+
+def test_daemon_env_sets_the_column_the_knobs_and_a_fresh_store(tmp_path) -> None:
+    spec = rig.RigSpec(Algorithm.Q_LEARNING, "noise", 3, rig.Knobs(50.0, 1, 3000.0))
+    env = rig.daemon_env(spec, tmp_path, 7500, "rig-x", {"ALICE_LOOP__SEED": "9", "HOME": "/h"})
+    assert env["ALICE_SIM__NOISE_PX"] == "5.0" and env["ALICE_LOOP__SEED"] == "3"
+    assert env["ALICE_LOOP__CONTROLLER"] == "q_learning"
+    assert env["ALICE_SIM__CAMERA__FPS"] == "50" and env["ALICE_SIM__CAMERA__DELAY_FRAMES"] == "1"
+    assert env["ALICE_STORE__LOAD_AT_START"] == "false" and env["HOME"] == "/h"
+    assert json.loads(env["ALICE_TELEMETRY__ZENOH__LISTEN"]) == ["tcp/127.0.0.1:7500"]
+    circle = rig.daemon_env(rig.RigSpec(Algorithm.CLASSICAL, "5min", 0), tmp_path, 1, "r", {})
+    assert circle["ALICE_SIM__NOISE_PX"] == "0.0"
+
+
+def test_noisy_target_displaces_half_the_frames_by_whole_pixels_not_the_first() -> None:
+    noisy = NoisyTarget(lambda: (40.0, -8.0), 5.0, 0.5, 4.0, seed=2)
+    first = noisy()
+    shifts = np.array([noisy() for _ in range(4000)]) - (40.0, -8.0)
+    assert first == (40.0, -8.0)
+    processed = shifts / 4.0
+    np.testing.assert_allclose(processed, np.rint(processed))
+    assert np.abs(processed).max() == 5.0
+    moved = np.any(processed != 0, axis=1).mean()
+    assert 0.4 < moved < 0.55  # p = 0.5, less the draws that round to (0, 0)
+
+
+def test_camera_delay_frames_shows_the_view_of_n_reads_earlier() -> None:
+    where = [0.0]
+    settings = SimCameraSettings(width_px=160, height_px=120, scene_margin_px=64)
+    late = SimCamera(
+        lambda: (0.0, 0.0), lambda: (where[0], 0.0), settings.model_copy(update={"delay_frames": 2})
+    )
+    prompt = SimCamera(lambda: (0.0, 0.0), lambda: (where[0], 0.0), settings)
+    seen, rendered = [], []
+    for x in (0.0, 10.0, 20.0, 30.0):
+        where[0] = x
+        seen.append(late.read().image)
+        rendered.append(prompt.read().image)
+    np.testing.assert_array_equal(seen[0], rendered[0])
+    np.testing.assert_array_equal(seen[1], rendered[0])
+    np.testing.assert_array_equal(seen[3], rendered[1])
+    assert not np.array_equal(seen[3], rendered[3])
+
+
+def test_a_short_rig_run_agrees_with_the_daemons_own_telemetry(tmp_path) -> None:
+    spec = rig.RigSpec(Algorithm.CLASSICAL, "1min", 0, duration_s=20.0)
+    result = rig.run_one(spec, tmp_path)
+    timing = result.timing
+    assert timing.exit_code == 0
+    assert timing.health_records >= 10 and timing.state_records > 100
+    # The truth is sampled every 20 ms from the first frame for the whole run.
+    assert timing.truth_samples + timing.truth_late >= 0.9 * 20.0 / 0.020
+    assert result.record.window_rms_px.shape == (20,)
+    assert np.isfinite(result.record.rms_px) and result.record.rms_px > 0.5
+    # The same metric on the daemon's perceived offsets: the two views of one run agree
+    # (a scale, a sign or a clock wrong in the truth stream would not).
+    assert result.telemetry_rms_px == pytest.approx(result.record.rms_px, rel=0.25)
+    assert timing.steps_per_s > 5.0
+    document = rig.write_rig(tmp_path / "out", [result], {}, "test", 1.0)
+    written = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert document.name == "report.md"
+    assert written["runs"][0]["rms_px"] == pytest.approx(result.record.rms_px)
+    assert written["runs"][0]["flagged"] == result.flagged
+
+
+def test_the_rig_command_rejects_an_unknown_knob_before_running_anything(tmp_path) -> None:
+    from alice.errors import ConfigError
+    from alice.experiments import cli
+
+    args = cli.build_parser("alice experiment").parse_args(
+        ["rig", "--knob", "exposure=1,2", "--out", str(tmp_path)]
+    )
+    with pytest.raises(ConfigError, match="unknown knob"):
+        cli.run(args)
+    assert not (tmp_path / "results.json").exists()
