@@ -118,6 +118,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         " (repeatable)",
     )
     rig.add_argument("--out", type=Path, default=Path("out/rig"), help="output directory")
+    rig.add_argument(
+        "--save-runs", type=Path, help="also keep each run's truth.csv and telemetry here"
+    )
     sw = sub.add_parser("sweep", help="a sensitivity study or the long runs")
     sw.add_argument("name", choices=[*sweeps.SWEEPS, "all"], help="which study")
     _common(sw, 5, "out/sweeps")
@@ -362,7 +365,7 @@ def run_rig(args: argparse.Namespace) -> int:
     console.print(
         f"rig: {len(specs)} runs, {total_s / 60:.1f} min of real time at --jobs {args.jobs}"
     )
-    results = rig.run_all(specs, jobs=args.jobs, on_result=on_result)
+    results = rig.run_all(specs, jobs=args.jobs, on_result=on_result, save_dir=args.save_runs)
     wall_s = time.perf_counter() - start_s
     if results:
         path = rig.write_rig(args.out, results, config, command, wall_s)

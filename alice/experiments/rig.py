@@ -448,8 +448,12 @@ def run_one(
     *,
     python: str = sys.executable,
     keep: bool = False,
+    save_dir: Path | None = None,
 ) -> RigResult:
-    """Run one spec through a fresh daemon subprocess, in real time; its result."""
+    """Run one spec through a fresh daemon subprocess, in real time; its result.
+
+    ``save_dir``: also write the run's truth.csv and its telemetry (telemetry.jsonl) there,
+    in ``<column>_<algorithm>_<seed>/``."""
     run_dir = Path(tempfile.mkdtemp(prefix="alice-rig-", dir=work_dir))
     port = free_port()
     robot_id = f"rig-{os.getpid()}-{port}"
@@ -498,6 +502,14 @@ def run_one(
         exit_code=exit_code,
         truth_late=_truth_late(truth),
     )
+    if save_dir is not None:
+        name = f"{spec.label}_{spec.algorithm.canonical}_{spec.seed}".replace("/", "-")
+        target = save_dir / name.replace("@", "_").replace(",", "_")
+        target.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(run_dir / "truth.csv", target / "truth.csv")
+        with (target / "telemetry.jsonl").open("w", encoding="utf-8") as fh:
+            for key, payload in tap.messages:
+                fh.write(json.dumps({"key": key, "payload": json.loads(payload)}) + "\n")
     if not keep:
         shutil.rmtree(run_dir, ignore_errors=True)
     return result
@@ -533,6 +545,7 @@ def run_all(
     jobs: int = 1,
     on_result: Callable[[RigResult], None] | None = None,
     work_dir: Path | None = None,
+    save_dir: Path | None = None,
 ) -> list[RigResult]:
     """Every spec, ``jobs`` daemons side by side; results in spec order (failed runs are
     reported through ``on_result``'s absence and logged, not raised)."""
@@ -541,7 +554,7 @@ def run_all(
 
     def one(i: int) -> None:
         try:
-            result = run_one(specs[i], work_dir)
+            result = run_one(specs[i], work_dir, save_dir=save_dir)
         except RigError as exc:
             print(
                 f"rig: {specs[i].algorithm.canonical} {specs[i].label} seed {specs[i].seed}:"
