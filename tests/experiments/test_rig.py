@@ -116,7 +116,7 @@ def test_camera_delay_frames_shows_the_view_of_n_reads_earlier() -> None:
 
 def test_a_short_rig_run_agrees_with_the_daemons_own_telemetry(tmp_path) -> None:
     spec = rig.RigSpec(Algorithm.CLASSICAL, "1min", 0, duration_s=20.0)
-    result = rig.run_one(spec, tmp_path)
+    result = rig.run_one(spec, tmp_path, save_dir=tmp_path / "runs")
     timing = result.timing
     assert timing.exit_code == 0
     assert timing.health_records >= 10 and timing.state_records > 100
@@ -133,6 +133,11 @@ def test_a_short_rig_run_agrees_with_the_daemons_own_telemetry(tmp_path) -> None
     assert document.name == "report.md"
     assert written["runs"][0]["rms_px"] == pytest.approx(result.record.rms_px)
     assert written["runs"][0]["flagged"] == result.flagged
+    saved = tmp_path / "runs" / "1min-20s_classical_0"
+    truth = rig.read_truth(saved / "truth.csv")
+    assert truth.shape[0] == timing.truth_samples
+    lines = (saved / "telemetry.jsonl").read_text().splitlines()
+    assert sum('/state"' in line for line in lines) == timing.state_records
 
 
 def test_the_rig_command_rejects_an_unknown_knob_before_running_anything(tmp_path) -> None:
