@@ -46,7 +46,7 @@ import numpy.typing as npt
 from alice.errors import AliceError
 from alice.experiments.engine import RunRecord
 from alice.experiments.table1 import COLUMNS
-from alice.learning.params import Algorithm
+from alice.learning.params import Algorithm, parse_algorithm
 from alice.sim.truth import TRUTH_HEADER
 
 FloatArray = npt.NDArray[np.float64]
@@ -681,3 +681,117 @@ def write_rig(
     path = out_dir / "report.md"
     path.write_text("\n".join(parts) + "\n", encoding="utf-8")
     return path
+
+
+# ---------------------------------------------------------------------- merging and plots
+
+
+def load_results(path: Path) -> list[RigResult]:
+    """The runs of a rig results.json back as results (the window series is not kept there:
+    the records carry an empty one)."""
+    document = json.loads(path.read_text(encoding="utf-8"))
+    out = []
+    for run in document["runs"]:
+        knobs = Knobs(**run["knobs"])
+        column = run["base_column"]
+        duration = None if run["duration_s"] == COLUMNS[column].duration_s else run["duration_s"]
+        spec = RigSpec(
+            parse_algorithm(run["algorithm"]), column, run["seed"], knobs, duration, run["variant"]
+        )
+        record = RunRecord(
+            algorithm=run["algorithm"],
+            column=run["column"],
+            seed=run["seed"],
+            variant=run["variant"],
+            rms_px=run["rms_px"],
+            rms_euclid_px=run["rms_euclid_px"],
+            episodes=run["episodes"],
+            nu_bar_mean=run["nu_bar_mean"],
+            n_steps=run["n_steps"],
+            window_rms_px=np.zeros(0),
+            n_classes_mean=run.get("n_classes_mean", 0.0),
+        )
+        timing = RigTiming(**run["timing"])
+        out.append(RigResult(spec, record, run["telemetry_rms_px"], timing, list(run["flags"])))
+    return out
+
+
+def plot_sweep(results: Sequence[RigResult], path: Path, base: Knobs | None = None) -> Path:
+    """One panel per (base column, knob): each algorithm's error against the knob's value
+    (the base run included; one point per seed, the line through the means)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    base = base or Knobs()
+    columns = list(dict.fromkeys(r.spec.column for r in results))
+    algorithms = list(dict.fromkeys(r.record.algorithm for r in results))
+    fig, axes = plt.subplots(
+        len(columns),
+        len(KNOB_NAMES),
+        figsize=(4.2 * len(KNOB_NAMES), 3.3 * len(columns)),
+        squeeze=False,
+    )
+    for row, column in enumerate(columns):
+        for col, knob in enumerate(KNOB_NAMES):
+            ax = axes[row][col]
+            for algorithm in algorithms:
+                points: dict[float, list[float]] = {}
+                for r in results:
+                    others = all(
+                        getattr(r.spec.knobs, k) == getattr(base, k)
+                        for k in KNOB_NAMES
+                        if k != knob
+                    )
+                    if r.spec.column == column and r.record.algorithm == algorithm and others:
+                        points.setdefault(float(getattr(r.spec.knobs, knob)), []).append(
+                            r.record.rms_px
+                        )
+                if not points:
+                    continue
+                xs = sorted(points)
+                (line,) = ax.plot(xs, [np.mean(points[x]) for x in xs], marker="o", label=algorithm)
+                for x in xs:
+                    ax.scatter([x] * len(points[x]), points[x], s=8, color=line.get_color())
+            ax.set_xlabel(knob + (" (µs/s)" if knob == "servo_speed" else ""))
+            ax.set_ylabel("RMS px (true offset)")
+            ax.set_title(f"{column}: {knob}", fontsize=10)
+            ax.axvline(float(getattr(base, knob)), color="grey", lw=0.5, ls=":")
+            ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m alice.experiments.rig merge OUT IN.json...`` (one results.json and report
+    from several rig runs, e.g. seeds run separately) or ``plot OUT.png IN.json`` (the
+    sweep's plot)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("action", choices=["merge", "plot"])
+    parser.add_argument("out", type=Path)
+    parser.add_argument("inputs", type=Path, nargs="+")
+    args = parser.parse_args(argv)
+    results = [r for p in args.inputs for r in load_results(p)]
+    if args.action == "plot":
+        print(plot_sweep(results, args.out))
+        return 0
+    documents = [json.loads(p.read_text(encoding="utf-8")) for p in args.inputs]
+    config = {**documents[0]["config"], "merged_from": [str(p) for p in args.inputs]}
+    config["seeds"] = sorted({s for d in documents for s in d["config"]["seeds"]})
+    command = " ; ".join(d["command"] for d in documents)
+    wall_s = sum(d["wall_s"] for d in documents)
+    algorithm_order = {a: i for i, a in enumerate(Algorithm)}
+    results.sort(key=lambda r: (r.spec.label, r.spec.seed, algorithm_order[r.spec.algorithm]))
+    print(write_rig(args.out, results, config, command, wall_s))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

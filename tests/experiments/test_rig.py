@@ -150,3 +150,21 @@ def test_the_rig_command_rejects_an_unknown_knob_before_running_anything(tmp_pat
     with pytest.raises(ConfigError, match="unknown knob"):
         cli.run(args)
     assert not (tmp_path / "results.json").exists()
+
+
+def test_results_written_load_back_and_plot(tmp_path) -> None:
+    truth = np.zeros((300, 7))
+    truth[:, 0] = 0.02 * np.arange(300)
+    results = []
+    for knobs, ex in ((rig.Knobs(), 1.0), (rig.Knobs(fps=15.0), 3.0)):
+        truth[:, 1] = ex
+        spec = rig.RigSpec(Algorithm.CLASSICAL, "noise", 0, knobs, 6.0, knobs.label())
+        health = [_health(0.0, 0), _health(5.9, 1 if knobs.fps == 15.0 else 0)]
+        results.append(rig.summarise(spec, truth, states=[], healths=health, episodes=[]))
+    rig.write_rig(tmp_path, results, {"seeds": [0]}, "cmd", 2.0)
+    loaded = rig.load_results(tmp_path / "results.json")
+    assert [r.record.column for r in loaded] == ["noise/6s", "noise/6s@fps=15"]
+    assert [r.record.rms_px for r in loaded] == pytest.approx([np.sqrt(0.5), np.sqrt(4.5)])
+    assert [r.flagged for r in loaded] == [False, True]
+    assert loaded[1].spec.knobs == rig.Knobs(fps=15.0)
+    assert rig.plot_sweep(loaded, tmp_path / "sweep.png").stat().st_size > 1000
