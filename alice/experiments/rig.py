@@ -586,6 +586,31 @@ def _complete_seeds(records: Sequence[RunRecord]) -> list[RunRecord]:
     return [r for r in records if seeds[(r.column, r.seed)] == algorithms[r.column]]
 
 
+def check_claims_run(cells: Mapping[tuple[Algorithm, str], FloatArray]) -> list[Any]:
+    """Table I's claims (``alice.experiments.claims``, the same tests) restricted to the cells
+    that were run: a claim keeps the comparisons whose two cells exist (e.g. "classical is
+    worst under noise" becomes "actor-critic and Q-learning each beat classical" when only
+    those three ran); a claim with none left is skipped. The text says when it was cut."""
+    from alice.experiments.claims import CLAIMS, Claim, check_claim
+
+    out = []
+    for claim in CLAIMS:
+        kept = tuple(c for c in claim.comparisons if c.left in cells and c.right in cells)
+        if not kept:
+            continue
+        text = (
+            claim.text
+            if len(kept) == len(claim.comparisons)
+            else (
+                f"{claim.text} [{len(kept)} of {len(claim.comparisons)} comparisons: the cells run]"
+            )
+        )
+        result = check_claim(Claim(claim.key, text, kept), cells)
+        if result is not None:
+            out.append(result)
+    return out
+
+
 def _fmt_px(value: float | None) -> str:
     return "—" if value is None or not math.isfinite(value) else f"{value:.2f}"
 
@@ -618,7 +643,6 @@ def write_rig(
 ) -> Path:
     """results.json (Table I format: runs, cells, claims; plus each run's timing and flags,
     and the cells of the clean runs alone) and report.md."""
-    from alice.experiments.claims import check_claims
     from alice.experiments.report import (
         cell_rows,
         cells_of,
@@ -634,7 +658,7 @@ def write_rig(
 
     def claims_of(rows: Sequence[RunRecord]) -> list[Any]:
         complete = _complete_seeds(rows)
-        return check_claims(cells_of(complete)) if complete else []
+        return check_claims_run(cells_of(complete)) if complete else []
 
     claims_all = claims_of(table1)
     clean_ids = {id(r) for r in clean}

@@ -168,3 +168,17 @@ def test_results_written_load_back_and_plot(tmp_path) -> None:
     assert [r.flagged for r in loaded] == [False, True]
     assert loaded[1].spec.knobs == rig.Knobs(fps=15.0)
     assert rig.plot_sweep(loaded, tmp_path / "sweep.png").stat().st_size > 1000
+
+
+def test_claims_are_checked_on_the_comparisons_whose_cells_ran() -> None:
+    cells = {
+        (Algorithm.CLASSICAL, "noise"): np.array([5.0, 5.1, 5.2]),
+        (Algorithm.ACTOR_CRITIC, "noise"): np.array([4.0, 4.2, 4.1]),
+        (Algorithm.Q_LEARNING, "noise"): np.array([6.0, 6.5, 6.2]),
+    }
+    claims = {c.claim.key: c for c in rig.check_claims_run(cells)}
+    worst = claims["noise-classical-worst"]
+    assert len(worst.results) == 2 and "[2 of 6 comparisons" in worst.claim.text
+    assert worst.verdict == "does not hold"  # Q-learning is above classical here
+    assert claims["noise-ac-best"].verdict == "holds"
+    assert "5min-rfq-best" not in claims
