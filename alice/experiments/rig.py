@@ -619,8 +619,8 @@ def timing_markdown(results: Sequence[RigResult]) -> str:
     """One line per run: its error, the telemetry cross-check and the timing health."""
     lines = [
         "| algorithm | column | seed | rms px (truth) | rms px (telemetry) | steps/s "
-        "| frame→servo p50 / p99 ms | missed windows / cycles | truth late | flags |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| frame→servo p50 / p99 ms | missed windows / cycles | truth late | lost | flags |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in results:
         t = r.timing
@@ -629,7 +629,7 @@ def timing_markdown(results: Sequence[RigResult]) -> str:
             f"| {_fmt_px(r.record.rms_px)} | {_fmt_px(r.telemetry_rms_px)} "
             f"| {t.steps_per_s:.1f} | {_fmt_px(t.frame_to_servo_ms_p50)} / "
             f"{_fmt_px(t.frame_to_servo_ms_p99)} | {t.missed_windows} / {t.servo_cycles} "
-            f"| {t.truth_late} | {'; '.join(r.flags) or 'clean'} |"
+            f"| {t.truth_late} | {t.lost_fraction:.1%} | {'; '.join(r.flags) or 'clean'} |"
         )
     return "\n".join(lines)
 
@@ -780,7 +780,8 @@ def plot_sweep(results: Sequence[RigResult], path: Path, base: Knobs | None = No
                     ax.scatter([x] * len(points[x]), points[x], s=8, color=line.get_color())
             ax.set_xlabel(knob + (" (µs/s)" if knob == "servo_speed" else ""))
             ax.set_ylabel("RMS px (true offset)")
-            ax.set_title(f"{column}: {knob}", fontsize=10)
+            seconds = next(r.spec.run_s for r in results if r.spec.column == column)
+            ax.set_title(f"{column} column, {seconds:g} s runs: {knob}", fontsize=10)
             ax.axvline(float(getattr(base, knob)), color="grey", lw=0.5, ls=":")
             ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
