@@ -70,7 +70,7 @@ class SimSettings(BaseModel):
         description="fault switch (alice/sim/sim_capture.py): frames then go through the real"
         " camera supervision ([devices.opencv] limits) and the file's word injects a fault",
     )
-    # For `alice experiment rig` (alice/sim/truth.py); the daemon itself never reads them.
+    # For `alice experiment rig` (alice/sim/truth.py): only the sim devices read these.
     truth_file: Path | None = Field(
         default=None, description="write the true target offset every 20 ms to this CSV"
     )
