@@ -1,7 +1,7 @@
 import json, sys
 from pathlib import Path
 import numpy as np
-for d in sorted(Path("sys.argv[1]").iterdir()):
+for d in sorted(Path(sys.argv[1]).iterdir()):
     t = np.loadtxt(d / "truth.csv", delimiter=",", skiprows=1)
     tt = t[:, 0] - t[0, 0]
     m = tt > 2
