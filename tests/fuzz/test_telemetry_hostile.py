@@ -245,7 +245,10 @@ def test_nothing_in_alice_can_run_what_it_receives() -> None:
     root = Path(__file__).resolve().parents[2] / "alice"
     operator_side = root / "monitor"  # the operator's program, never run on the robot
     assert operator_side.is_dir()
-    inbound_ok = {root / "telemetry" / "publisher.py": {"declare_queryable"}}  # the schemas
+    inbound_ok = {
+        root / "telemetry" / "publisher.py": {"declare_queryable"},  # the schemas
+        root / "experiments" / "rig.py": {"declare_subscriber"},  # the researcher's side
+    }
     offenders = []
     for path in sorted(root.rglob("*.py")):
         text = path.read_text(encoding="utf-8")
