@@ -169,6 +169,24 @@ class BatchEthogram:
         self._flat[chosen * self.capacity + self._counts[chosen]] = step_rows[chosen]
         self._counts[chosen] += 1
 
+    def record_one(self, step_index: int, state: int, action: int, reward: float) -> None:
+        """``record`` for a batch of one (all runs active), without numpy's per-call cost
+        for the every-k and first-N policies; other policies go through ``record``."""
+        policy = self.policy
+        if self.batch != 1 or not isinstance(policy, EveryK | FirstN):
+            self.record(step_index, state, action, reward)
+            return
+        count = int(self._counts[0])
+        if isinstance(policy, EveryK) and step_index % policy.k:
+            return
+        if isinstance(policy, FirstN) and count >= policy.n:
+            return
+        if count >= self.capacity:
+            self._overflow[0] += 1
+            return
+        self._rows[0, count] = (step_index, state, action, reward)
+        self._counts[0] = count + 1
+
     def rows(self, i: int) -> FloatArray:
         """A copy of run ``i``'s rows, shape (n, 4): columns t, state, action, reward."""
         return self._rows[i, : self._counts[i]].copy()

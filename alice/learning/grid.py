@@ -59,6 +59,11 @@ class Grid:
         cell = (offset_px > half).astype(np.int64) + (offset_px >= -half)
         return np.asarray(cell @ _COLUMN_ROW_WEIGHTS)
 
+    def encode_one(self, ex: float, ey: float) -> int:
+        """``encode`` for one offset, in Python numbers (the service's B = 1 step)."""
+        hx, hy = self.half_x_px, self.half_y_px
+        return (ex > hx) + (ex >= -hx) + 3 * ((ey > hy) + (ey >= -hy))
+
 
 @dataclass(frozen=True)
 class ActionSet:
@@ -107,6 +112,16 @@ class ActionSet:
         """(pan_steps, tilt_steps) per run, shape (B, 2), x right / y up."""
         return np.asarray(self.move_table[states, actions])
 
+    def step_count_one(self, state: int, action: int) -> int:
+        """``step_counts`` for one (state, action): the action's steps, 0 in S4."""
+        if state == GOAL_STATE:
+            return 0
+        return action + (0 if self.include_zero else 1)
+
+    def move_one(self, state: int, steps: int) -> tuple[int, int]:
+        """``moves`` for one state and its action's step count: steps along its direction."""
+        return ((state % 3 - 1) * steps, (state // 3 - 1) * steps)
+
 
 def max_distance_px(width_px: int, height_px: int) -> float:
     """Centre-to-corner distance of the processed image (100 px for 160×120)."""
@@ -117,3 +132,10 @@ def reward(offset_px: FloatArray, max_distance: float) -> FloatArray:
     """r = 1 − distance / maxdistance, clipped to [0, 1], per run (SPEC §2)."""
     distance = np.hypot(offset_px[:, 0], offset_px[:, 1])
     return np.maximum(1.0 - distance / max_distance, 0.0)  # distance ≥ 0, so r ≤ 1
+
+
+def reward_one(ex: float, ey: float, max_distance: float) -> float:
+    """``reward`` for one offset. The distance is numpy's (libm's) hypot, not
+    ``math.hypot``, which rounds differently in ~0.6 % of cases."""
+    distance = float(np.hypot(ex, ey))
+    return max(1.0 - distance / max_distance, 0.0)

@@ -21,7 +21,7 @@ from alice.errors import AliceError, ConfigError
 from alice.learning.controllers import N_UNIFORMS, U_ETHOGRAM, Controller, make_controller
 from alice.learning.episodes import coverage_request, effective_step_size, episode_ends
 from alice.learning.ethogram import BatchEthogram, EveryK, FirstN, SamplingPolicy
-from alice.learning.grid import ActionSet, Grid, max_distance_px, reward
+from alice.learning.grid import ActionSet, Grid, max_distance_px, reward, reward_one
 from alice.learning.params import Algorithm, LearningParams
 from alice.learning.rough_sets import CoverageRequest
 from alice.learning.streams import Seed, UniformStreams
@@ -34,6 +34,10 @@ BoolArray = npt.NDArray[np.bool_]
 
 class TableError(AliceError, ValueError):
     """Saved learning tables do not fit the learner they are loaded into."""
+
+
+OneStep = tuple[int, int, int, tuple[int, int], float, bool]
+"""``BatchLearner.step_one``: (state, action, steps, (pan, tilt) move, reward, ended)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,6 +91,12 @@ class BatchLearner:
         self._longest_episode = 0  # max(episode_length), kept without a numpy call per step
         self._no_end: BoolArray = np.zeros(self.batch, dtype=np.bool_)
         self._no_end.flags.writeable = False
+        self._all_end: BoolArray = np.ones(self.batch, dtype=np.bool_)
+        self._all_end.flags.writeable = False
+        # step_one's previous (s, a, steps), in Python ints; step keeps its own in arrays.
+        # Whichever ran last owns the state: ``_one_owns`` says which (see ``_previous``).
+        self._prev_one: tuple[int, int, int] | None = None
+        self._one_owns = False
         self._configure(params)
 
     @property
@@ -123,6 +133,7 @@ class BatchLearner:
         self.alpha_eff = effective_step_size(p.alpha, self.nu_bar, self._rf)
         beta_rf = self._rf if p.rf_scales_beta else np.zeros_like(self._rf)
         self.beta_eff = effective_step_size(p.beta, self.nu_bar, beta_rf)
+        self._alpha_one, self._beta_one = float(self.alpha_eff[0]), float(self.beta_eff[0])
 
     # ------------------------------------------------------------------ the step
     def step(self, offset_px: FloatArray) -> BatchStep:
@@ -136,6 +147,7 @@ class BatchLearner:
             steps = np.abs(moves).max(axis=1)
             return BatchStep(s2, minus_one, steps, moves, r, no_end)
         u = self._uniforms.next()
+        self._take_state_from_step_one()
         if self._s is None:
             a2 = self._controller.act(s2, u)
             ended = no_end
@@ -146,6 +158,71 @@ class BatchLearner:
         steps = self._actions.step_counts(s2, a2)
         self._s, self._a, self._steps = s2, a2, steps
         return BatchStep(s2, a2, steps, self._actions.moves(s2, a2), r, ended)
+
+    def step_one(self, ex: float, ey: float) -> OneStep:
+        """``step`` for a batch of one, in Python numbers: the same decisions, tables and
+        ethogram as ``step(np.array([[ex, ey]]))``, without numpy's per-call cost (most of
+        a B = 1 step's time). The service's control loop calls this once per frame."""
+        if self.batch != 1:
+            raise ValueError(f"step_one needs a batch of one, this learner has {self.batch}")
+        s2 = self._grid.encode_one(ex, ey)
+        r = reward_one(ex, ey, self._max_distance)
+        controller = self._controller
+        if controller is None:  # classical tracking: the full offset, no learning
+            mx, my = round(ex), round(ey)  # half to even, as np.rint
+            return s2, -1, max(abs(mx), abs(my)), (mx, my), r, False
+        u = self._uniforms.next_one()
+        previous = self._previous_one()
+        ended = False
+        if previous is None:
+            a2 = controller.act_one(s2, u)
+        else:
+            s, a, steps = previous
+            a2 = controller.step_one((s, a, r, s2), u, self._alpha_one, self._beta_one)
+            ended = self._close_transition_one(s, steps, r, s2, u)
+        steps2 = self._actions.step_count_one(s2, a2)
+        self._prev_one = (s2, a2, steps2)
+        return s2, a2, steps2, self._actions.move_one(s2, steps2), r, ended
+
+    def _previous_one(self) -> tuple[int, int, int] | None:
+        """The previous (s, a, steps) for step_one, taken over from ``step`` if it ran last."""
+        if not self._one_owns:
+            self._one_owns = True
+            if self._s is not None:
+                self._prev_one = (int(self._s[0]), int(self._a[0]), int(self._steps[0]))
+        return self._prev_one
+
+    def _take_state_from_step_one(self) -> None:
+        """Give ``step`` the previous (s, a, steps) if step_one ran last."""
+        if self._one_owns:
+            self._one_owns = False
+            if self._prev_one is not None:
+                s, a, steps = self._prev_one
+                self._s = np.array([s], dtype=np.int64)
+                self._a = np.array([a], dtype=np.int64)
+                self._steps = np.array([steps], dtype=np.int64)
+
+    def _close_transition_one(
+        self, s: int, steps: int, r: float, s2: int, u: tuple[float, ...]
+    ) -> bool:
+        """``_close_transition`` for a batch of one."""
+        assert self._controller is not None
+        self.episode_length[0] += 1
+        p = self.params
+        self._transitions += 1
+        kept = p.ethogram != "every_k" or not self._transitions % p.ethogram_k
+        if kept and (p.ethogram != "bernoulli" or u[U_ETHOGRAM] < p.ethogram_p):
+            self._ethogram.record_one(self._transitions, s, steps, r)
+        self._longest_episode += 1
+        if self._longest_episode < p.t_min:
+            return False
+        length = self._longest_episode  # = episode_length[0] in a batch of one
+        v_s = self._controller.value_one(s)
+        v_s2 = self._controller.value_one(s2)
+        if (length >= p.t_min and v_s2 < v_s) or length >= p.t_max:
+            self.end_episodes(self._all_end)
+            return True
+        return False
 
     def _close_transition(self, t: Transition, steps: IntArray, u: FloatArray) -> BoolArray:
         """Ethogram row for (s, a, r), then the episode rule; returns the runs that ended."""

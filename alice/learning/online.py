@@ -1,9 +1,13 @@
 """The learner as the onboard service uses it: one run, one step per 20 ms control tick.
 
 ``OnlineLearner`` is ``BatchLearner`` with B = 1 and plain Python values at its edges, so
-the service runs exactly the update rules the experiments measured. Each ``step`` takes the
-perceived offset of the target (x right, y up, processed pixels), observes the reward of the
-previous action, learns, and returns the next ``Decision``. When an episode ends the
+the service runs exactly the update rules the experiments measured; its step is
+``BatchLearner.step_one``, the same arithmetic in Python floats (numpy's per-call cost was
+most of a B = 1 step), checked against the batched step by tests/learning/test_scalar_step.py.
+
+Each ``step`` takes the perceived offset of the target (x right, y up, processed pixels),
+observes the reward of the previous action, learns, and returns the next ``Decision``. When
+an episode ends the
 episode's ethogram waits as a picklable ``CoverageRequest`` (``take_ethogram``) for the
 service to compute ν̄ in a worker process; ``set_nu_bar`` applies the answer. Until then the
 learner keeps using the previous ν̄ — the control loop never waits for it.
@@ -71,18 +75,10 @@ class OnlineLearner:
             ) from None
         if not (math.isfinite(ex) and math.isfinite(ey)):
             raise OffsetError(f"offset_px must be finite, got {(ex, ey)!r}")
-        out = self._batch.step(np.array([[ex, ey]]))
-        ended = bool(out.episode_ended[0])
+        state, action, steps, move, reward, ended = self._batch.step_one(ex, ey)
         if ended:
             self._episode_index += 1
-        return Decision(
-            state=int(out.states[0]),
-            action=int(out.actions[0]),
-            steps=int(out.steps[0]),
-            move=(int(out.moves[0, 0]), int(out.moves[0, 1])),
-            reward=float(out.rewards[0]),
-            episode_ended=ended,
-        )
+        return Decision(state, action, steps, move, reward, ended)
 
     # ------------------------------------------------------------------ rough feedback
     def take_ethogram(self) -> CoverageRequest | None:

@@ -9,6 +9,8 @@ runs of its batch. The caller restricts the goal state S4 to its single action
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -58,3 +60,41 @@ def softmax_sample(preferences: FloatArray, u: FloatArray) -> IntArray:
     """An action per column drawn from softmax(preferences) by inverting the cumulative sum."""
     cumulative = np.exp(preferences - preferences.max(axis=0)).cumsum(axis=0)
     return np.asarray(np.argmax(cumulative > u * cumulative[-1], axis=0), dtype=np.int64)
+
+
+# ---------------------------------------------------------------------- one run (B = 1)
+# The same choices on a plain list of one state's action values, in Python floats: at B = 1
+# numpy's per-call overhead is most of a step's cost. Each mirrors its batched namesake
+# above operation for operation (same comparisons, same truncations, same summation order),
+# so a run's choices are the batched code's (tests/learning/test_scalar_step.py).
+
+
+def greedy_one(values: list[float], u: float) -> int:
+    """``greedy`` for one run: the first maximum, or the ⌊u·n⌋-th of n tied maxima."""
+    best = max(values)
+    ties = [i for i, v in enumerate(values) if v == best]
+    if len(ties) == 1:
+        return ties[0]
+    return ties[int(u * len(ties))]
+
+
+def epsilon_greedy_one(values: list[float], epsilon: float, u_explore: float, u_pick: float) -> int:
+    """``epsilon_greedy`` for one run."""
+    if u_explore < epsilon:
+        return int(u_pick * len(values))
+    return greedy_one(values, u_pick)
+
+
+def softmax_sample_one(preferences: list[float], u: float) -> int:
+    """``softmax_sample`` for one run: exp(p − max p), summed in order, inverted at u·total."""
+    top = max(preferences)
+    cumulative = []
+    total = 0.0
+    for p in preferences:
+        total += math.exp(p - top)
+        cumulative.append(total)
+    threshold = u * total
+    for i, c in enumerate(cumulative):
+        if c > threshold:
+            return i
+    return 0  # argmax of an all-False mask

@@ -31,6 +31,7 @@ class UniformStreams:
         self._width = width
         self._chunk = chunk_steps
         self._buffer: FloatArray = np.empty((len(seeds), 0, width))
+        self._rows: list[tuple[float, ...]] | None = None  # run 0's buffer as Python floats
         self._next = 0
 
     @property
@@ -40,10 +41,23 @@ class UniformStreams:
     def next(self) -> FloatArray:
         """The next step's deviates, shape (B, width)."""
         if self._next >= self._buffer.shape[1]:
-            self._buffer = np.stack(
-                [g.random((self._chunk, self._width)) for g in self._generators]
-            )
-            self._next = 0
+            self._refill()
         out = self._buffer[:, self._next]
         self._next += 1
         return out
+
+    def next_one(self) -> tuple[float, ...]:
+        """The next step's deviates of a batch of one, as Python floats: the same numbers
+        ``next`` gives (the two share one position in the stream)."""
+        if self._next >= self._buffer.shape[1]:
+            self._refill()
+        if self._rows is None:
+            self._rows = [tuple(row) for row in self._buffer[0].tolist()]
+        out = self._rows[self._next]
+        self._next += 1
+        return out
+
+    def _refill(self) -> None:
+        self._buffer = np.stack([g.random((self._chunk, self._width)) for g in self._generators])
+        self._rows = None
+        self._next = 0
