@@ -6,6 +6,12 @@ unplug, so the link also watches for failed writes, the device path vanishing or
 somewhere else, and heartbeats that go unanswered for ``reply_timeout_ms``. On any of
 those it closes the port and reopens it with exponential backoff, then restarts the
 session: HELLO, watchdog, limits, STATUS, CLEAR_FAULT (firmware_proto/SPEC.md §6).
+
+The checks ride on the servo cycle's own wake-up: ``send_cycle`` runs them before it
+writes, every cycle, and wakes the supervising task only when one fails (or a latched
+fault is reported, or the transport is lost). Between cycles that task sleeps for
+``_IDLE_CHECK_S`` and then checks by itself — for when no cycle runs — so the event loop
+wakes once per 20 ms window for the link, not twice.
 """
 
 from __future__ import annotations
@@ -50,6 +56,11 @@ from alice.servo.window import check_cycle_fits
 log = logging.getLogger(__name__)
 
 _REPLY_TYPE = {MsgType.HELLO: MsgType.HELLO_REPLY, MsgType.HEARTBEAT: MsgType.STATUS}
+
+# How often the supervising task checks the link by itself once the servo cycle runs (the
+# cycle checks it every window and wakes the task when a check fails; 4 Hz covers a
+# scheduler that stopped cycling).
+_IDLE_CHECK_S = 0.25
 
 
 class PicNackError(DeviceError):
@@ -116,6 +127,7 @@ class _Port(asyncio.Protocol):
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.lost.set()
+        self._link._wake_supervisor()
 
 
 class SerialLink:
@@ -136,6 +148,10 @@ class SerialLink:
         self._ready = False
         self._fault_seen = False
         self._unanswered_since_s: float | None = None
+        # Why the link must be reopened, as found by a check in send_cycle; the supervising
+        # task, woken by ``_wake``, acts on it.
+        self._alarm: str | None = None
+        self._wake = asyncio.Event()
         # Until the servo cycle sends its first frame, the link heartbeats by itself, so the
         # PIC's watchdog does not park and latch during the host's start-up; from then on
         # only the cycle feeds the watchdog (a stalled loop goes quiet and the PIC parks).
@@ -163,7 +179,12 @@ class SerialLink:
         return self._decoder.counters
 
     def send_cycle(self, pulse_us: Pulses, host_cycle: int) -> bool:
-        if not self._ready:
+        if not self._ready or self._alarm is not None:
+            return False
+        reason = self._check_alive()
+        if reason is not None:  # the supervising task reopens the link
+            self._alarm = reason
+            self._wake_supervisor()
             return False
         transport = self._transport
         if transport is not None and transport.get_write_buffer_size() > 0:
@@ -246,6 +267,10 @@ class SerialLink:
     def _lost(self) -> None:
         if self._port is not None:
             self._port.lost.set()
+        self._wake_supervisor()
+
+    def _wake_supervisor(self) -> None:
+        self._wake.set()
 
     def _on_bytes(self, data: bytes) -> None:
         self.stats.rx_bytes += len(data)
@@ -265,9 +290,9 @@ class SerialLink:
             self._status.put(message)
             self._unanswered_since_s = None
             if message.fault != FaultCode.NONE:
-                self._fault_seen = True
+                self._see_fault()
         elif isinstance(message, FaultReport):
-            self._fault_seen = True
+            self._see_fault()
         elif isinstance(message, Nack):
             self.stats.nacks += 1
             self.last_nack = message
@@ -276,6 +301,11 @@ class SerialLink:
             return
         if isinstance(message, Nack) or pending[0] == message.TYPE:
             pending[1].set_result(message)
+
+    def _see_fault(self) -> None:
+        if not self._fault_seen and self.settings.auto_clear_faults:
+            self._wake_supervisor()  # restart the session now, not at the next idle check
+        self._fault_seen = True
 
     async def request(self, message: Message) -> Message:
         """Send ``message`` and wait for its reply; ``PicNackError`` on a NACK,
@@ -332,6 +362,7 @@ class SerialLink:
 
     def _close_port(self) -> None:
         self._ready = False
+        self._alarm = None
         self._connected.clear()
         for _, future in self._pending.values():
             future.cancel()
@@ -406,9 +437,15 @@ class SerialLink:
         return None
 
     async def _supervise(self) -> None:
-        poll_s = self.settings.period_ms / 1e3
+        """Act on what the checks find: reopen, or restart the session on a latched fault.
+
+        Until the servo cycle starts, this task heartbeats and checks every window by itself;
+        from then on ``send_cycle`` checks every window and wakes it, and it checks by itself
+        every ``_IDLE_CHECK_S`` (when no cycle runs, e.g. the scheduler has stopped).
+        """
+        period_s = self.settings.period_ms / 1e3
         while True:
-            reason = self._check_alive()
+            reason = self._alarm or self._check_alive()
             if reason is not None:
                 raise _LinkLostError(reason)
             if self._fault_seen and self.settings.auto_clear_faults:
@@ -416,7 +453,14 @@ class SerialLink:
                 await self._start_session()
             if not self._cycle_started:
                 self._write(self._frame(Heartbeat(0)), frames=1)
-            await asyncio.sleep(poll_s)
+            await self._nap(period_s if not self._cycle_started else _IDLE_CHECK_S)
+
+    async def _nap(self, delay_s: float) -> None:
+        """Sleep ``delay_s`` or until a check or the transport wakes the supervisor."""
+        self._wake.clear()
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(delay_s):
+                await self._wake.wait()
 
     async def run(self) -> None:
         """Keep the link up forever: open, start a session, supervise, reconnect with
