@@ -53,6 +53,7 @@ from alice.service.controller_bank import ControllerBank, FinishedEpisode
 from alice.service.coverage import CoverageOutcome, CoverageUpdater, ProcessCoveragePool
 from alice.service.gc_pauses import GcPauses, freeze_start_up_objects
 from alice.service.health_report import HealthReport
+from alice.service.locate_worker import LocateWorker
 from alice.service.notify import SystemdNotifier, WatchdogPinger, watchdog_interval_s
 from alice.service.pose_history import PoseHistory
 from alice.service.records import StepTiming, episode_record, state_record
@@ -66,7 +67,6 @@ from alice.servo.scheduler import CycleReport, ServoScheduler
 from alice.telemetry.frames import FrameAnnotations
 from alice.telemetry.publisher import TelemetrySink, telemetry_sink
 from alice.telemetry.settings import monitor_command
-from alice.threads import named_executor
 
 log = logging.getLogger(__name__)
 
@@ -199,7 +199,8 @@ class TaskGraph:
         # arrives at the same moment, and the loop would then run on for ever.
         self._running = True
         self._warned: dict[str, tuple[str, float]] = {}
-        self._locate_pool = named_executor("locate")  # its own thread: CPU shows per stage
+        # its own thread: CPU shows per stage
+        self._locate_worker = LocateWorker(self.target.locate, self._located, self._locate_fault)
         self._pan_range = _step_range(settings.servo.limits.pan)
         self._tilt_range = _step_range(settings.servo.limits.tilt)
         self.server: UvicornApiServer | None = None
@@ -300,7 +301,7 @@ class TaskGraph:
             else:
                 failed.append((name, error))
         self.report = ShutdownReport(park_error, tuple(saved), tuple(failed))
-        self._locate_pool.shutdown(wait=False)
+        self._locate_worker.stop()
         log.info("shutdown: closing telemetry and devices")
 
     async def _park(self) -> str | None:
@@ -339,26 +340,31 @@ class TaskGraph:
                 continue
             after = frame.seq
             self.frames.put(frame, frame.t_s)
+            self._locate_worker.offer(frame)
 
     async def _locate(self) -> None:
-        loop = asyncio.get_running_loop()
-        seq = 0
-        while self._running:
-            item = await self.frames.wait_newer(seq, timeout_s=_WAIT_S)
-            if item is None:
-                continue
-            seq, frame = item.seq, item.value
-            t0 = time.perf_counter()
-            try:
-                target = await loop.run_in_executor(self._locate_pool, self.target.locate, frame)
-            except Exception as exc:  # a locator fault skips this frame, never the stage
-                self._warn("locator", f"{type(exc).__name__}: {exc}")
-                continue
-            self.timing.locate_ms = (time.perf_counter() - t0) * 1e3
-            self._offer_frame(frame, target)
-            if target is not None:
-                self.loop_state.frames_located += 1
-                self.targets.put(target, frame.t_s)
+        """Run the locate thread while the stages run (``LocateWorker``: the newest frame
+        offered by ``_capture`` is located there; each result comes back as one callback,
+        ``_located``, on this loop)."""
+        worker = self._locate_worker
+        worker.start(asyncio.get_running_loop())
+        first = self.frames.peek()  # the start-up frame, put before the stages started
+        if first is not None:
+            worker.offer(first.value)
+        try:
+            await asyncio.Event().wait()  # until the task group is cancelled
+        finally:
+            worker.stop()
+
+    def _located(self, frame: Frame, target: Target | None, locate_ms: float) -> None:
+        self.timing.locate_ms = locate_ms
+        self._offer_frame(frame, target)
+        if target is not None:
+            self.loop_state.frames_located += 1
+            self.targets.put(target, frame.t_s)
+
+    def _locate_fault(self, exc: Exception) -> None:
+        self._warn("locator", f"{type(exc).__name__}: {exc}")
 
     def _offer_frame(self, frame: Frame, target: Target | None) -> None:
         w_px, h_px = frame.size_px  # no decode: the frame may still be the camera's JPEG
