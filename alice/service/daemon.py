@@ -56,7 +56,7 @@ from alice.service.health_report import HealthReport
 from alice.service.locate_worker import LocateWorker
 from alice.service.notify import SystemdNotifier, WatchdogPinger, watchdog_interval_s
 from alice.service.pose_history import PoseHistory
-from alice.service.records import StepTiming, episode_record, state_record
+from alice.service.records import StepTiming, episode_record, state_data
 from alice.service.robot import LoopState, Robot, RobotParts
 from alice.service.settings import AliceSettings
 from alice.service.store import LoadStatus, NpzTableStore, SaveResult
@@ -447,8 +447,10 @@ class TaskGraph:
             self.timing.command_capture_t_s = None
 
     def _publish_state(self, frame_age_s: float) -> None:
-        record = state_record(self.clock.now_s(), self.robot.status(), self.timing, frame_age_s)
-        self.telemetry.publish_state(record)
+        fields = self.robot.state_fields()
+        self.telemetry.publish_state(
+            state_data(self.clock.now_s(), fields, self.timing, frame_age_s)
+        )
 
     # ------------------------------------------------------------------ episodes
     def _episode_finished(self, finished: FinishedEpisode) -> None:

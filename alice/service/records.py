@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 from alice.control import Health, Status
 from alice.service.controller_bank import FinishedEpisode
@@ -50,6 +51,26 @@ def state_record(
             frame_to_command_ms=timing.frame_to_command_ms,
         ),
     )
+
+
+def state_data(
+    now_s: float, fields: Mapping[str, Any], timing: StepTiming, frame_age_s: float
+) -> dict[str, Any]:
+    """``state_record`` as plain data, from ``Robot.state_fields()`` instead of a ``Status``:
+    the publisher validates it as a ``StateRecord`` (the same model, the same bytes on the
+    wire) without the ``Status`` built, dumped and validated again on the way. The control
+    loop publishes this once per frame."""
+    return {
+        **fields,
+        "t_s": now_s,
+        "timing": {
+            "cycle_lateness_ms": timing.lateness_ms,
+            "locate_ms": timing.locate_ms,
+            "decide_ms": timing.decide_ms,
+            "frame_age_ms": frame_age_s * 1e3,
+            "frame_to_command_ms": timing.frame_to_command_ms,
+        },
+    }
 
 
 def episode_record(

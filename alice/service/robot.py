@@ -151,26 +151,12 @@ class Robot:
     # ---------------------------------------------------------------- read-outs
     def status(self) -> Status:
         p = self.parts
-        loop, bank = p.loop, p.bank
-        learner = bank.learner
-        pan, tilt = self.servo_steps()
+        loop = p.loop
         w_h = loop.frame_size_px
         recent = p.scheduler.stats.recent_lateness_s
         return Status(
-            controller=bank.active,
-            episode=learner.episode_index,
-            episode_steps=bank.episode_steps(),
-            steps_total=bank.steps_total,
-            state=loop.state,
-            action=loop.action,
-            reward=loop.reward,
-            offset_x_px=None if loop.offset_px is None else loop.offset_px[0],
-            offset_y_px=None if loop.offset_px is None else loop.offset_px[1],
-            target_lost=loop.target_lost,
-            nu_bar=learner.nu_bar,
-            alpha_eff=learner.alpha_eff,
-            pan_steps=pan,
-            tilt_steps=tilt,
+            **self.state_fields(),
+            steps_total=p.bank.steps_total,
             servos_parked=loop.paused,
             template_set=p.target.has_template,
             frame_width_px=None if w_h is None else w_h[0],
@@ -179,6 +165,30 @@ class Robot:
             cycle_lateness_ms=recent[-1] * 1e3 if recent else None,
             last_episode=loop.last_episode,
         )
+
+    def state_fields(self) -> dict[str, Any]:
+        """The fields of ``Status`` that a state record carries, as a plain dict: what the
+        control loop publishes once per frame without building (and dumping) a ``Status``."""
+        p = self.parts
+        loop, bank = p.loop, p.bank
+        learner = bank.learner
+        pan, tilt = self.servo_steps()
+        offset = loop.offset_px
+        return {
+            "controller": bank.active,
+            "episode": learner.episode_index,
+            "episode_steps": bank.episode_steps(),
+            "state": loop.state,
+            "action": loop.action,
+            "reward": loop.reward,
+            "offset_x_px": None if offset is None else offset[0],
+            "offset_y_px": None if offset is None else offset[1],
+            "target_lost": loop.target_lost,
+            "nu_bar": learner.nu_bar,
+            "alpha_eff": learner.alpha_eff,
+            "pan_steps": pan,
+            "tilt_steps": tilt,
+        }
 
     def servo_steps(self) -> tuple[int | None, int | None]:
         """Pan and tilt as last commanded, in servo steps from centre."""

@@ -67,3 +67,17 @@ async def test_a_move_adds_to_the_pose_at_capture_time(graph: TaskGraph) -> None
     assert graph.bank.steps_total == 1
     assert graph.loop_state.setpoint_steps == pytest.approx((18.0, -7.0))
     assert graph.loop_state.state == 2  # bottom-right cell S2: x > δ, y < −δ
+
+
+async def test_the_published_state_record_is_the_one_built_from_the_status(
+    graph: TaskGraph,
+) -> None:
+    from alice.service.records import state_data, state_record
+    from alice.telemetry.schema import StateRecord
+
+    graph._act(target(graph.clock.now_s(), ex=8.0, ey=-3.0))  # a step: every field known
+    assert graph.bank.steps_total == 1
+    now_s = graph.clock.now_s()
+    data = state_data(now_s, graph.robot.state_fields(), graph.timing, 0.02)
+    reference = state_record(now_s, graph.robot.status(), graph.timing, 0.02)
+    assert StateRecord.model_validate(data).to_json_bytes() == reference.to_json_bytes()
