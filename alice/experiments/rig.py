@@ -227,6 +227,9 @@ def daemon_env(
             "ALICE_SIM__CAMERA__FPS": _fmt(spec.knobs.fps),
             "ALICE_SIM__CAMERA__DELAY_FRAMES": str(spec.knobs.delay_frames),
             "ALICE_SIM__SERVO_SPEED_US_PER_S": _fmt(spec.knobs.servo_speed),
+            # the robot calibrated to its servos: the pose estimate follows at their speed
+            "ALICE_SERVO__LIMITS__PAN__SPEED_US_PER_S": _fmt(spec.knobs.servo_speed),
+            "ALICE_SERVO__LIMITS__TILT__SPEED_US_PER_S": _fmt(spec.knobs.servo_speed),
             "ALICE_LOOP__CONTROLLER": spec.algorithm.canonical,
             "ALICE_LOOP__SEED": str(spec.seed),
             "ALICE_STORE__DIRECTORY": str(run_dir / "store"),

@@ -60,7 +60,7 @@ from alice.service.robot import LoopState, Robot, RobotParts
 from alice.service.settings import AliceSettings
 from alice.service.store import LoadStatus, NpzTableStore, SaveResult
 from alice.service.target_stage import TargetStage
-from alice.servo.limits import ServoLimits, us_to_steps
+from alice.servo.limits import ChannelLimits, ServoLimits, us_to_steps
 from alice.servo.protocol import Channel, ParkMode
 from alice.servo.scheduler import CycleReport, ServoScheduler
 from alice.telemetry.frames import FrameAnnotations
@@ -131,6 +131,15 @@ def _step_range(limits: ServoLimits) -> tuple[float, float]:
     return min(ends), max(ends)
 
 
+def _servo_speeds(limits: ChannelLimits) -> tuple[float, float]:
+    """Pan and tilt servo speeds in servo steps per second."""
+    pan, tilt = limits.pan, limits.tilt
+    return (
+        pan.speed_us_per_s / (pan.us_per_deg * pan.deg_per_step),
+        tilt.speed_us_per_s / (tilt.us_per_deg * tilt.deg_per_step),
+    )
+
+
 class TaskGraph:
     """The stages of one run, wired together; ``run`` is the task group."""
 
@@ -153,8 +162,7 @@ class TaskGraph:
         self.targets: Latest[Target] = Latest(self.clock)
         self.loop_state = LoopState()
         self.timing = StepTiming()
-        self.poses = PoseHistory()
-        self._pose_seq = 0
+        self.poses = PoseHistory(speed_steps_per_s=_servo_speeds(settings.servo.limits))
         self.bank = ControllerBank(settings.learning, settings.loop.seed, settings.loop.controller)
         self.target = TargetStage(settings.vision)
         self.store = NpzTableStore(settings.store.directory)
@@ -415,15 +423,22 @@ class TaskGraph:
         self.scheduler.set_target_steps(Channel.TILT, tilt, target.t_s)
         self.timing.command_capture_t_s = target.t_s
 
-    def _record_pose(self) -> None:
-        status = self.devices.link.status()
-        if status is None or status.seq == self._pose_seq:
+    def _record_pose(self, report: CycleReport) -> None:
+        """The pan/tilt pulses this cycle sent: the PIC drives them from its next refresh.
+
+        Not STATUS: a STATUS reports the pulse driven before this cycle's command took
+        effect and arrives late by the link's latency (16 ms behind an FTDI adapter), so a
+        pose built from it trails the camera, and classical tracking swings at the servo
+        rate (docs/EXPERIMENTS.md, the rig replica). The host's own pulses are on time and
+        the same ones the PIC applies (the host slews and clamps with the PIC's limits).
+        """
+        if not report.sent or report.pulse_us is None:
             return
-        self._pose_seq = status.seq
+        pulses = report.pulse_us
+        t_s = report.deadline_s + report.lateness_s
         limits = self.settings.servo.limits
-        pulses = status.value.pulse_us
         self.poses.add(
-            status.t_s,
+            t_s,
             us_to_steps(limits.pan, pulses[Channel.PAN]),
             us_to_steps(limits.tilt, pulses[Channel.TILT]),
         )
@@ -431,7 +446,7 @@ class TaskGraph:
     def _on_cycle(self, report: CycleReport) -> None:
         now_s = report.deadline_s + report.lateness_s
         self.pinger.tick(now_s, report.kept_deadline)
-        self._record_pose()
+        self._record_pose(report)
         self.timing.lateness_ms = report.lateness_s * 1e3
         captured = self.timing.command_capture_t_s
         if report.sent and captured is not None:

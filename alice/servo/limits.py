@@ -33,6 +33,14 @@ class ServoLimits(BaseModel):
     us_per_deg: float = Field(default=2000.0 / 180.0, gt=0)
     deg_per_step: float = Field(default=0.375, gt=0)
     direction: Literal[1, -1] = 1
+    speed_us_per_s: float = Field(
+        default=6000.0,
+        gt=0,
+        le=100_000,
+        description="the servo's own speed, pulse µs per second (its datasheet's no-load"
+        " figure: 60° in 0.11 s is 6060 µs/s at 11.1 µs/°); the pose-at-capture estimate"
+        " follows the driven pulse at this speed",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> ServoLimits:

@@ -15,6 +15,7 @@ from alice.service.coverage import ProcessCoveragePool
 from alice.service.daemon import TaskGraph
 from alice.service.notify import SystemdNotifier
 from alice.service.settings import load_settings
+from alice.servo.scheduler import CycleReport
 from alice.telemetry.publisher import NullTelemetry
 
 pytestmark = pytest.mark.timeout(60)
@@ -67,3 +68,26 @@ async def test_a_move_adds_to_the_pose_at_capture_time(graph: TaskGraph) -> None
     assert graph.bank.steps_total == 1
     assert graph.loop_state.setpoint_steps == pytest.approx((18.0, -7.0))
     assert graph.loop_state.state == 2  # bottom-right cell S2: x > δ, y < −δ
+
+
+async def test_the_pose_history_holds_what_each_cycle_sent(graph: TaskGraph) -> None:
+    """The base of a move is where the pulses the host *sent* put the camera — on time, not
+    a STATUS that trails them — with the servo arriving at its own speed."""
+    limits = graph.settings.servo.limits
+    pan_speed = limits.pan.speed_us_per_s / (limits.pan.us_per_deg * limits.pan.deg_per_step)
+    t_s = graph.clock.now_s()
+    graph.poses.clear()
+    unsent = CycleReport(1, t_s, 0.0, 0, False, (True,) * 5, None)
+    graph._on_cycle(unsent)
+    assert graph.poses.at(t_s) is None  # nothing went out: nothing to follow
+    centre = CycleReport(2, t_s, 0.0, 0, True, (False,) * 5, (1500, 1500, 1500, 1500, 1500))
+    graph._on_cycle(centre)
+    assert graph.poses.at(t_s) == pytest.approx((0.0, 0.0))
+    # +100 µs of pan (24 steps at 11.1 µs/° and 0.375°/step), −50 µs of tilt
+    moved = CycleReport(3, t_s + 0.02, 0.0, 0, True, (False,) * 5, (1600, 1450, 1500, 1500, 1500))
+    graph._on_cycle(moved)
+    assert graph.poses.at(t_s + 0.02) == pytest.approx((0.0, 0.0))  # not there yet
+    pan, tilt = graph.poses.at(t_s + 0.025) or (None, None)
+    assert pan == pytest.approx(pan_speed * 0.005)
+    assert graph.poses.at(t_s + 0.2) == pytest.approx((24.0, -12.0))
+    assert tilt is not None and -12.0 < tilt < 0.0

@@ -7,7 +7,6 @@ import pytest
 from alice.clock import ManualClock
 from alice.control import ControlRejectedError, Region
 from alice.messages import Frame
-from alice.service.pose_history import PoseHistory
 from alice.service.settings import VisionSettings
 from alice.service.target_stage import TargetStage
 from alice.sim.sim_camera import SimCamera, SimCameraSettings
@@ -68,17 +67,3 @@ def test_lock_on_without_a_frame_or_outside_it_is_rejected() -> None:
     with pytest.raises(ControlRejectedError, match="inside the 640×480 frame"):
         stage.lock_on_frame(Scene().frame(), Region(x_px=620, y_px=0, w_px=40, h_px=40))
     assert not stage.has_template
-
-
-def test_pose_history_answers_the_pose_at_a_time() -> None:
-    poses = PoseHistory(horizon=3)
-    assert poses.at(1.0) is None
-    poses.add(1.0, 10.0, -1.0)
-    poses.add(1.02, 12.0, -2.0)
-    poses.add(1.01, 99.0, 99.0)  # out of order: ignored
-    poses.add(1.04, 15.0, -3.0)
-    assert poses.at(1.03) == (12.0, -2.0)  # newest at or before
-    assert poses.at(1.04) == (15.0, -3.0)
-    assert poses.at(0.5) == (10.0, -1.0)  # older than all: the oldest
-    poses.add(1.06, 16.0, -4.0)  # horizon 3 drops (1.0, ...)
-    assert poses.at(0.5) == (12.0, -2.0)
