@@ -686,37 +686,8 @@ class UvicornApiServer(uvicorn.Server):
         yield
 
     def bind(self) -> socket.socket:
-        """Listen on host:port, or raise a ConfigError naming both.
-
-        The socket is made with ``IPPROTO_TCP`` explicitly: asyncio only sets TCP_NODELAY on
-        accepted sockets whose protocol says TCP, and ``socket.create_server`` leaves it 0,
-        which costs every response a 40 ms Nagle/delayed-ACK stall.
-        """
-        host, port = self._settings.host.strip("[]"), self._settings.port
-        try:
-            family, kind, proto, _, address = socket.getaddrinfo(
-                host,
-                port,
-                type=socket.SOCK_STREAM,
-                proto=socket.IPPROTO_TCP,
-                flags=socket.AI_PASSIVE,
-            )[0]
-            sock = socket.socket(family, kind, proto)
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                if family == socket.AF_INET6:
-                    sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
-                sock.bind(address)
-                sock.listen(self.config.backlog)
-            except OSError:
-                sock.close()
-                raise
-        except OSError as exc:
-            raise ConfigError(
-                f"control API cannot listen on {host}:{port}: {exc.strerror or exc}; choose "
-                "another [api] port / host, or stop whatever holds that port"
-            ) from None
-        sock.setblocking(False)
+        """Listen on host:port (:func:`bind_api_socket`) and remember the port."""
+        sock = bind_api_socket(self._settings, self.config.backlog)
         self.bound_port = int(sock.getsockname()[1])
         return sock
 
@@ -762,7 +733,7 @@ class UvicornApiServer(uvicorn.Server):
             error: BaseException | None = None
             try:
                 with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
-                    runner.run(self._serve_here(sockets))
+                    runner.run(self.serve_with_schema(sockets))
             except BaseException as exc:  # handed to the waiting task, raised there
                 error = exc
             with contextlib.suppress(RuntimeError):  # the caller's loop has closed
@@ -776,9 +747,46 @@ class UvicornApiServer(uvicorn.Server):
             self.should_exit = True
             raise
 
-    async def _serve_here(self, sockets: list[socket.socket]) -> None:
-        self.app.openapi()  # now, on this thread: the first GET /openapi.json is then a copy
+    async def serve_with_schema(self, sockets: list[socket.socket]) -> None:
+        """Build the OpenAPI schema, then serve (on the caller's thread and loop)."""
+        self.app.openapi()  # now, here: the first GET /openapi.json is then a copy
         await self.serve(sockets)
+
+
+def bind_api_socket(settings: ApiSettings, backlog: int = 2048) -> socket.socket:
+    """Listen on ``[api]`` host:port, or raise a ConfigError naming both.
+
+    The socket is made with ``IPPROTO_TCP`` explicitly: asyncio only sets TCP_NODELAY on
+    accepted sockets whose protocol says TCP, and ``socket.create_server`` leaves it 0,
+    which costs every response a 40 ms Nagle/delayed-ACK stall. The daemon binds it itself
+    (a port in use fails before READY) and hands it to the API process.
+    """
+    host, port = settings.host.strip("[]"), settings.port
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(
+            host,
+            port,
+            type=socket.SOCK_STREAM,
+            proto=socket.IPPROTO_TCP,
+            flags=socket.AI_PASSIVE,
+        )[0]
+        sock = socket.socket(family, kind, proto)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if family == socket.AF_INET6:
+                sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+            sock.bind(address)
+            sock.listen(backlog)
+        except OSError:
+            sock.close()
+            raise
+    except OSError as exc:
+        raise ConfigError(
+            f"control API cannot listen on {host}:{port}: {exc.strerror or exc}; choose "
+            "another [api] port / host, or stop whatever holds that port"
+        ) from None
+    sock.setblocking(False)
+    return sock
 
 
 def build_server(app: FastAPI, settings: ApiSettings) -> UvicornApiServer:

@@ -50,7 +50,124 @@ class PreparesTemplates(Protocol):
     def install_template(self, prepared: Any) -> None: ...
 
 
-class LoopCrossingControl:
+def call_metrics(
+    calls: int, loop_s: dict[str, float], loop_max_s: dict[str, float]
+) -> list[Metric]:
+    """The API's robot calls as ``/metrics`` samples: how many, and the control-loop time of
+    each kind (total and longest). Thread and process isolation report the same names."""
+    out = [
+        Metric(
+            "alice_api_control_calls_total",
+            "robot calls the API handed to the control loop",
+            MetricKind.COUNTER,
+            float(calls),
+        )
+    ]
+    for name, total_s in sorted(loop_s.items()):
+        labels = {"call": name}
+        out.append(
+            Metric(
+                "alice_api_control_loop_seconds_total",
+                "control-loop time spent in the API's robot calls",
+                MetricKind.COUNTER,
+                total_s,
+                labels,
+            )
+        )
+        out.append(
+            Metric(
+                "alice_api_control_loop_max_ms",
+                "longest API robot call on the control loop",
+                MetricKind.GAUGE,
+                loop_max_s.get(name, 0.0) * 1e3,
+                labels,
+            )
+        )
+    return out
+
+
+class CachedCalls:
+    """A :class:`RobotControl` that hands every call, by name, to :meth:`_invoke` — across
+    to the control loop's thread (:class:`LoopCrossingControl`) or to the daemon's process
+    (``alice.api.ipc.RemoteControl``) — keeping reads other than ``status``/``health`` for
+    ``max_age_s`` and dropping them on any write."""
+
+    def __init__(self, *, max_age_s: float) -> None:
+        self.max_age_s = max_age_s
+        self._kept: dict[str, tuple[float, Any]] = {}
+
+    def _invoke(self, name: str, *args: Any) -> Any:
+        raise NotImplementedError
+
+    def _read(self, name: str) -> Any:
+        if self.max_age_s <= 0:
+            return self._invoke(name)
+        now_s = time.monotonic()
+        kept = self._kept.get(name)
+        if kept is not None and now_s - kept[0] < self.max_age_s:
+            return kept[1]
+        value = self._invoke(name)
+        self._kept[name] = (now_s, value)
+        return value
+
+    def _write(self, name: str, *args: Any) -> Any:
+        self._kept.clear()
+        try:
+            return self._invoke(name, *args)
+        finally:
+            self._kept.clear()
+
+    # ------------------------------------------------------------ read-outs
+    def status(self) -> Status:
+        value: Status = self._invoke("status")
+        return value
+
+    def health(self) -> Health:
+        value: Health = self._invoke("health")
+        return value
+
+    def metrics(self) -> Sequence[Metric]:
+        value: Sequence[Metric] = self._read("metrics")
+        return value
+
+    def latest_jpeg(self) -> JpegFrame | None:
+        value: JpegFrame | None = self._read("latest_jpeg")
+        return value
+
+    def controller(self) -> ControllerName:
+        value: ControllerName = self._read("controller")
+        return value
+
+    def params(self) -> Params:
+        value: Params = self._read("params")
+        return value
+
+    # ------------------------------------------------------------ intents
+    def select_controller(self, name: ControllerName) -> None:
+        self._write("select_controller", name)
+
+    def set_params(self, params: Params, fields: Collection[str]) -> Params:
+        value: Params = self._write("set_params", params, fields)
+        return value
+
+    def set_template(self, image: npt.NDArray[np.uint8]) -> None:
+        self._write("set_template", image)
+
+    def lock_region(self, region: Region | None) -> Region:
+        value: Region = self._write("lock_region", region)
+        return value
+
+    def end_episode(self) -> None:
+        self._write("end_episode")
+
+    def centre_servos(self) -> None:
+        self._write("centre_servos")
+
+    def park_servos(self) -> None:
+        self._write("park_servos")
+
+
+class LoopCrossingControl(CachedCalls):
     """A :class:`RobotControl` whose every call runs on ``loop`` (see the module docstring)."""
 
     def __init__(
@@ -61,17 +178,25 @@ class LoopCrossingControl:
         max_age_s: float,
         timeout_s: float = 2.0,
     ) -> None:
+        super().__init__(max_age_s=max_age_s)
         self.control = control
         self.loop = loop
-        self.max_age_s = max_age_s
         self.timeout_s = timeout_s
-        self._kept: dict[str, tuple[float, Any]] = {}
         self.crossings = 0
         # time each kind of call took on the control loop: total and longest (for /metrics)
         self.loop_s: dict[str, float] = {}
         self.loop_max_s: dict[str, float] = {}
 
-    def _call(self, fn: Callable[..., T], *args: Any) -> T:
+    def _invoke(self, name: str, *args: Any) -> Any:
+        if name == "metrics":
+            robot = self._call(lambda: list(self.control.metrics()), name="metrics")
+            return [*robot, *call_metrics(self.crossings, self.loop_s, self.loop_max_s)]
+        if name == "set_template" and isinstance(self.control, PreparesTemplates):
+            prepared = self.control.prepare_template(args[0])  # here, on the API thread
+            return self._call(self.control.install_template, prepared)
+        return self._call(getattr(self.control, name), *args)
+
+    def _call(self, fn: Callable[..., T], *args: Any, name: str | None = None) -> T:
         try:
             running = asyncio.get_running_loop()
         except RuntimeError:
@@ -79,8 +204,7 @@ class LoopCrossingControl:
         if running is self.loop:
             return fn(*args)  # already on the control loop (a test, or start-up)
         future: concurrent.futures.Future[T] = concurrent.futures.Future()
-
-        name = getattr(fn, "__name__", "call")
+        label = name or str(getattr(fn, "__name__", "call"))
 
         def run() -> None:
             if not future.set_running_or_notify_cancel():
@@ -91,8 +215,8 @@ class LoopCrossingControl:
             except BaseException as exc:  # handed to the caller, raised there
                 future.set_exception(exc)
             took_s = time.perf_counter() - t0
-            self.loop_s[name] = self.loop_s.get(name, 0.0) + took_s
-            self.loop_max_s[name] = max(self.loop_max_s.get(name, 0.0), took_s)
+            self.loop_s[label] = self.loop_s.get(label, 0.0) + took_s
+            self.loop_max_s[label] = max(self.loop_max_s.get(label, 0.0), took_s)
 
         try:
             self.loop.call_soon_threadsafe(run)
@@ -109,99 +233,3 @@ class LoopCrossingControl:
                 f"the control loop did not take the request within {self.timeout_s:g} s; "
                 "it is overloaded or stalled — check GET /health, then try again"
             ) from None
-
-    def _read(self, name: str, fn: Callable[[], T]) -> T:
-        if self.max_age_s <= 0:
-            return self._call(fn)
-        now_s = time.monotonic()
-        kept = self._kept.get(name)
-        if kept is not None and now_s - kept[0] < self.max_age_s:
-            value: T = kept[1]
-            return value
-        value = self._call(fn)
-        self._kept[name] = (now_s, value)
-        return value
-
-    def _write(self, fn: Callable[..., T], *args: Any) -> T:
-        self._kept.clear()
-        try:
-            return self._call(fn, *args)
-        finally:
-            self._kept.clear()
-
-    # ------------------------------------------------------------ read-outs
-    def status(self) -> Status:
-        return self._call(self.control.status)
-
-    def health(self) -> Health:
-        return self._call(self.control.health)
-
-    def metrics(self) -> Sequence[Metric]:
-        robot = self._read("metrics", lambda: list(self.control.metrics()))
-        return [*robot, *self._own_metrics()]
-
-    def _own_metrics(self) -> list[Metric]:
-        out = [
-            Metric(
-                "alice_api_control_calls_total",
-                "robot calls the API thread handed to the control loop",
-                MetricKind.COUNTER,
-                float(self.crossings),
-            )
-        ]
-        for name, total_s in sorted(self.loop_s.items()):
-            labels = {"call": name}
-            out.append(
-                Metric(
-                    "alice_api_control_loop_seconds_total",
-                    "control-loop time spent in the API's robot calls",
-                    MetricKind.COUNTER,
-                    total_s,
-                    labels,
-                )
-            )
-            out.append(
-                Metric(
-                    "alice_api_control_loop_max_ms",
-                    "longest API robot call on the control loop",
-                    MetricKind.GAUGE,
-                    self.loop_max_s.get(name, 0.0) * 1e3,
-                    labels,
-                )
-            )
-        return out
-
-    def latest_jpeg(self) -> JpegFrame | None:
-        return self._read("latest_jpeg", self.control.latest_jpeg)
-
-    def controller(self) -> ControllerName:
-        return self._read("controller", self.control.controller)
-
-    def params(self) -> Params:
-        return self._read("params", self.control.params)
-
-    # ------------------------------------------------------------ intents
-    def select_controller(self, name: ControllerName) -> None:
-        self._write(self.control.select_controller, name)
-
-    def set_params(self, params: Params, fields: Collection[str]) -> Params:
-        return self._write(self.control.set_params, params, fields)
-
-    def set_template(self, image: npt.NDArray[np.uint8]) -> None:
-        if isinstance(self.control, PreparesTemplates):
-            prepared = self.control.prepare_template(image)  # here, on the API thread
-            self._write(self.control.install_template, prepared)
-        else:
-            self._write(self.control.set_template, image)
-
-    def lock_region(self, region: Region | None) -> Region:
-        return self._write(self.control.lock_region, region)
-
-    def end_episode(self) -> None:
-        self._write(self.control.end_episode)
-
-    def centre_servos(self) -> None:
-        self._write(self.control.centre_servos)
-
-    def park_servos(self) -> None:
-        self._write(self.control.park_servos)

@@ -9,7 +9,7 @@ strings.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, get_args
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import (
     AfterValidator,
@@ -100,12 +100,24 @@ class ApiSettings(BaseModel):
         "discard up to this much of it so the client sees the answer, not a reset",
     )
     drain_timeout_s: float = Field(5.0, ge=0.0, le=60.0, description="…for at most this long")
+    isolation: Literal["process", "thread"] = Field(
+        "process",
+        description="where the HTTP server runs: its own process (no GIL shared with the "
+        "control loop, its own nice value, restarted if it dies) or a thread of the daemon",
+    )
+    process_nice: int = Field(
+        10,
+        ge=0,
+        le=19,
+        description="nice value of the API process (isolation = process): under CPU "
+        "contention the kernel favours the control loop",
+    )
     thread_nice: int = Field(
         0,
         ge=0,
         le=19,
-        description="nice value of the API thread (and the decode threads it starts); "
-        "higher lets the kernel favour the control loop under CPU contention",
+        description="nice value of the API thread (isolation = thread; and the decode "
+        "threads it starts); measured worse at 10 (priority inversion on the GIL)",
     )
     switch_interval_ms: float = Field(
         0.2,

@@ -4,14 +4,15 @@
                                │ frames ≤ 10 Hz                 │ episode end
                                ▼                                ▼
        telemetry (Zenoh) ◀─ state, episode, health     coverage worker ─ν̄─▶ control
-       control API (uvicorn, own thread + loop) ─ calls crossed to this loop ─▶ Robot
+       control API (uvicorn, own process) ─ calls over a socket pair to this loop ─▶ Robot
 
 Stages hand over through single-slot mailboxes stamped with the frame's capture time: the
 control stage never acts on a target older than ``loop.max_target_age_ms`` and the servo
 scheduler holds a channel whose setpoint is older than ``servo.stale_after_ms``. Locating
 runs in a worker thread (OpenCV releases the GIL), ν̄ in a worker process, table saves in a
-thread: nothing slow sits on the loop. The HTTP server parses requests on its own thread and
-event loop; each robot call it makes is handed to this loop (``LoopCrossingControl``).
+thread: nothing slow sits on the loop. The HTTP server parses requests in its own process
+(``alice.api.process``; or, with ``[api] isolation = "thread"``, on its own thread and event
+loop): each robot call it makes is answered on this loop, one bounded call at a time.
 systemd gets READY once the devices are up and WATCHDOG pings only from servo cycles that
 kept their deadline.
 
@@ -40,9 +41,10 @@ from typing import TextIO
 
 import cv2
 
-from alice.api.access import resolve_token
-from alice.api.app import UvicornApiServer, build_server, create_app
+from alice.api.access import check_bind, resolve_token
+from alice.api.app import UvicornApiServer, bind_api_socket, build_server, create_app
 from alice.api.crossing import LoopCrossingControl
+from alice.api.process import ApiProcess
 from alice.clock import MonotonicClock
 from alice.control import EpisodeSummary
 from alice.devices import Devices, open_devices
@@ -202,7 +204,9 @@ class TaskGraph:
         self._locate_pool = named_executor("locate")  # its own thread: CPU shows per stage
         self._pan_range = _step_range(settings.servo.limits.pan)
         self._tilt_range = _step_range(settings.servo.limits.tilt)
-        self.server: UvicornApiServer | None = None
+        self.server: UvicornApiServer | None = None  # isolation = "thread"
+        self.api_process: ApiProcess | None = None  # isolation = "process"
+        self.api_port: int | None = None
         self._socket: socket.socket | None = None
         self.api_token_note = ""  # the token, when generated for this run (printed once)
 
@@ -221,18 +225,28 @@ class TaskGraph:
         if self.settings.api.enabled:
             api = self.settings.api
             token = resolve_token(api)
-            # The server runs on its own thread; what it asks of the robot runs here, on the
-            # control loop, one bounded call at a time (alice/api/crossing.py).
-            control = LoopCrossingControl(
-                self.robot, asyncio.get_running_loop(), max_age_s=api.snapshot_max_age_s
-            )
-            app = create_app(control, api, token)
-            self.server = build_server(app, self.settings.api)
-            self._socket = self.server.bind()  # a port in use fails here, before READY
-            self.server.config.load()  # uvicorn's set-up now, not during the first servo cycles
+            check_bind(api.host, token)
+            if api.isolation == "process":
+                # The server runs in a child process; what it asks of the robot runs here,
+                # on the control loop, one bounded call at a time (alice/api/ipc.py).
+                self._socket = bind_api_socket(api)  # a port in use fails here, before READY
+                self.api_process = ApiProcess(self.robot, api, token, self._socket)
+                self.robot.extra_components["api"] = self.api_process.component
+                await self.api_process.start()
+            else:
+                # The server runs on its own thread; its calls cross to this loop
+                # (alice/api/crossing.py).
+                control = LoopCrossingControl(
+                    self.robot, asyncio.get_running_loop(), max_age_s=api.snapshot_max_age_s
+                )
+                app = create_app(control, api, token)
+                self.server = build_server(app, self.settings.api)
+                self._socket = self.server.bind()  # a port in use fails here, before READY
+                self.server.config.load()  # uvicorn's set-up now, not in the first servo cycles
+            self.api_port = int(self._socket.getsockname()[1])
             if token.generated:
                 self.api_token_note = token.value
-            if api.switch_interval_ms > 0:  # how long the API thread may hold the GIL
+            if api.switch_interval_ms > 0:  # how long another thread may hold the GIL
                 sys.setswitchinterval(api.switch_interval_ms / 1e3)
 
     async def _load_tables(self) -> None:
@@ -268,6 +282,8 @@ class TaskGraph:
                 server_task = None
                 if self.server is not None and sock is not None:
                     server_task = tg.create_task(self.server.serve_in_thread([sock]), name="api")
+                elif self.api_process is not None:
+                    server_task = tg.create_task(self.api_process.run(), name="api")
                 tg.create_task(self._stopper(server_task), name="stopper")
         except* _StopRequestedError:
             pass
@@ -282,6 +298,10 @@ class TaskGraph:
         if self.server is not None and server_task is not None:
             self.server.should_exit = True
             await asyncio.wait([server_task], timeout=self.settings.api.graceful_shutdown_s + 1)
+        elif self.api_process is not None:
+            await self.api_process.stop(self.settings.api.graceful_shutdown_s + 1)
+            if self._socket is not None:
+                self._socket.close()  # new connections are refused, not left to queue
         raise _StopRequestedError
 
     async def _shutdown(self) -> None:
@@ -524,8 +544,8 @@ def _say(text: str, out: TextIO) -> None:
 def describe(graph: TaskGraph, settings: AliceSettings) -> str:
     """What an operator reads when the daemon is up: where to watch it and steer it."""
     lines = [f"alice: running ({graph.devices.description})"]
-    if graph.server is not None:
-        url = f"http://{settings.api.host}:{graph.server.bound_port}"
+    if graph.api_port is not None:
+        url = f"http://{settings.api.host}:{graph.api_port}"
         lines.append(f"  control API   {url}  (docs: {url}/docs, live view: {url}/view)")
         token = graph.api_token_note or "$ALICE_API_TOKEN"
         if graph.api_token_note:

@@ -9,7 +9,7 @@ picks up on its next step. Nothing here waits for the control loop.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -147,6 +147,8 @@ class Robot:
 
     def __init__(self, parts: RobotParts) -> None:
         self.parts = parts
+        # components the daemon adds beside the stages' own (the API process: "api")
+        self.extra_components: dict[str, Callable[[], ComponentHealth]] = {}
 
     # ---------------------------------------------------------------- read-outs
     def status(self) -> Status:
@@ -226,6 +228,7 @@ class Robot:
                 detail=f"worker {p.pool.worker_pid}, {p.pool.restarts} restarts",
             ),
             "store": store_health(p.loop, now_s),
+            **{name: component() for name, component in self.extra_components.items()},
         }
 
     def health(self) -> Health:

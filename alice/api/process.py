@@ -1,0 +1,279 @@
+"""The control API in a process of its own (``[api] isolation = "process"``, the default).
+
+The daemon binds the listening socket (a port in use fails before READY), then
+:class:`ApiProcess` starts ``python -m alice.api.child`` — a fresh interpreter (fork + exec,
+never a bare fork of the threaded daemon) that inherits the socket and one end of a unix
+socket pair, receives its settings and token over the pair, lowers its own priority
+(``[api] process_nice``), builds the same FastAPI app (``create_app``, ``build_server``) over
+an ``alice.api.ipc.RemoteControl`` and serves. The daemon's end of the pair is read on the
+control loop by an ``alice.api.ipc.ControlEndpoint``: only the child parses HTTP.
+
+Supervision, all on the control loop and never waiting on the child: when the pair closes
+(the child exited or was killed), the exit is reaped, logged and shown on ``/health``
+(component ``api``) and in the telemetry health record, and a new child is started after a
+back-off (0.5 s doubling to 30 s, back to 0.5 s after a minute of service). At shutdown
+:meth:`ApiProcess.stop` sends SIGTERM (uvicorn's graceful shutdown), waits, then SIGKILL.
+If the daemon dies, the child dies with it (``PR_SET_PDEATHSIG``, and a parent watch).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from alice.api.access import ApiToken
+from alice.api.ipc import BadRequestError, ControlEndpoint, encode_config
+from alice.api.models import ApiSettings
+from alice.control import ComponentHealth, Metric, MetricKind, RobotControl
+from alice.errors import AliceError
+
+log = logging.getLogger(__name__)
+
+RESTART_MIN_S = 0.5
+RESTART_MAX_S = 30.0
+RESET_AFTER_S = 60.0  # a child that served this long starts the back-off afresh
+_REAP_GRACE_S = 2.0
+_POLL_S = 0.05
+
+
+@dataclass(frozen=True)
+class ChildConfig:
+    """What the daemon sends its API child first (pickled over the pair; never argv/env)."""
+
+    settings: ApiSettings
+    token: ApiToken
+    parent_pid: int
+
+
+def exit_text(returncode: int | None) -> str:
+    """How a child ended, for a log line and ``/health``."""
+    if returncode is None:
+        return "is still running"
+    if returncode < 0:
+        try:
+            return f"was killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"was killed by signal {-returncode}"
+    return f"exited with status {returncode}"
+
+
+class ApiProcess:
+    """Starts, watches, restarts and stops the API child (see the module docstring)."""
+
+    def __init__(
+        self,
+        control: RobotControl,
+        settings: ApiSettings,
+        token: ApiToken,
+        listen: socket.socket,
+        *,
+        restart_min_s: float = RESTART_MIN_S,
+        restart_max_s: float = RESTART_MAX_S,
+    ) -> None:
+        self.settings = settings
+        self.token = token
+        self.listen = listen
+        side = settings.max_template_px
+        self.endpoint = ControlEndpoint(
+            control, max_blob_bytes=side * side * 3, extra_metrics=self.metrics
+        )
+        self.restart_min_s = restart_min_s
+        self.restart_max_s = restart_max_s
+        self.pid: int | None = None
+        self.restarts = 0
+        self.serving = False
+        self.detail = "not started"
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._session: asyncio.Task[None] | None = None
+        self._hello: asyncio.Future[int] | None = None
+        self._started_at = 0.0
+        self._stopping = False
+        self._stop_event: asyncio.Event | None = None
+
+    # ------------------------------------------------------------------ read-outs
+    def component(self) -> ComponentHealth:
+        """The ``api`` entry of ``/health`` and of the telemetry health record."""
+        return ComponentHealth(ok=self.serving, detail=self.detail)
+
+    def metrics(self) -> list[Metric]:
+        return [
+            Metric(
+                "alice_api_process_up",
+                "1 while the API process serves",
+                MetricKind.GAUGE,
+                1.0 if self.serving else 0.0,
+            ),
+            Metric(
+                "alice_api_process_restarts_total",
+                "API processes started after one ended",
+                MetricKind.COUNTER,
+                float(self.restarts),
+            ),
+            Metric(
+                "alice_api_calls_late_total",
+                "API requests the control loop reached after the API stopped waiting",
+                MetricKind.COUNTER,
+                float(self.endpoint.late),
+            ),
+        ]
+
+    # ------------------------------------------------------------------ life cycle
+    async def start(self, timeout_s: float = 60.0) -> None:
+        """Start the first child and wait until it serves; an AliceError if it does not."""
+        self._stop_event = asyncio.Event()
+        self._spawn()
+        assert self._hello is not None and self._session is not None
+        waits: list[asyncio.Future[Any]] = [self._hello, self._session]
+        done, _ = await asyncio.wait(waits, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED)
+        if self._hello in done:
+            return
+        proc = self._proc
+        with contextlib.suppress(ProcessLookupError):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+        await self._reap()
+        self._session.cancel()
+        how = exit_text(proc.returncode if proc is not None else None)
+        raise AliceError(
+            f"the control API process {how} before it served (see its lines above); "
+            'set [api] isolation = "thread" to serve it inside the daemon instead'
+        )
+
+    def _spawn(self) -> None:
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            fds = (self.listen.fileno(), theirs.fileno())
+            command = [
+                sys.executable,
+                "-m",
+                "alice.api.child",
+                "--listen-fd",
+                str(fds[0]),
+                "--channel-fd",
+                str(fds[1]),
+            ]
+            # From the daemon's main thread: PR_SET_PDEATHSIG fires when the *thread* that
+            # started the child ends, and this one lives as long as the daemon.
+            proc = subprocess.Popen(command, pass_fds=fds, stdin=subprocess.DEVNULL)
+        except BaseException:
+            ours.close()
+            raise
+        finally:
+            theirs.close()
+        ours.sendall(encode_config(ChildConfig(self.settings, self.token, os.getpid())))
+        ours.setblocking(False)
+        self._proc, self.pid = proc, proc.pid
+        self._started_at = time.monotonic()
+        self.serving = False
+        self.detail = f"starting process {proc.pid}, {self.restarts} restarts"
+        loop = asyncio.get_running_loop()
+        self._hello = loop.create_future()
+        self._session = loop.create_task(self._serve(ours), name="api-channel")
+
+    async def _serve(self, sock: socket.socket) -> None:
+        reader, writer = await asyncio.open_unix_connection(sock=sock)
+        try:
+            await self.endpoint.serve(reader, writer, self._on_hello)
+        finally:
+            self.serving = False
+            writer.close()
+
+    def _on_hello(self, pid: int) -> None:
+        self.serving = True
+        self.detail = f"process {self.pid}, {self.restarts} restarts"
+        if self._hello is not None and not self._hello.done():
+            self._hello.set_result(pid)
+        if self.restarts:
+            log.info("control API: process %s serves again", self.pid)
+
+    async def run(self) -> None:
+        """Watch the child and start a new one whenever it ends, until :meth:`stop`."""
+        backoff_s = self.restart_min_s
+        while not self._stopping:
+            session = self._session
+            if session is not None:
+                try:
+                    await session
+                except BadRequestError as exc:
+                    log.error("control API process %s sent %s; stopping it", self.pid, exc)
+                except Exception:  # never let the API's supervision end the task group
+                    log.exception("control API channel to process %s failed", self.pid)
+                await self._reap()
+            if self._stopping:
+                break
+            if time.monotonic() - self._started_at >= RESET_AFTER_S:
+                backoff_s = self.restart_min_s
+            proc = self._proc
+            how = exit_text(proc.returncode if proc is not None else None)
+            self.detail = f"down: process {self.pid} {how}; restarting in {backoff_s:g} s"
+            log.error(
+                "control API: process %s %s; starting another in %g s", self.pid, how, backoff_s
+            )
+            assert self._stop_event is not None
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._stop_event.wait(), backoff_s)
+            if self._stopping:
+                break
+            backoff_s = min(backoff_s * 2, self.restart_max_s)
+            self.restarts += 1
+            try:
+                self._spawn()
+            except OSError as exc:
+                log.error("control API: cannot start a process: %s", exc)
+                self._session = None
+                self._started_at = time.monotonic()
+        self.endpoint.close()
+
+    async def _reap(self) -> None:
+        """Wait (polling, never blocking the loop) for the child to exit; SIGKILL it after
+        ``_REAP_GRACE_S``."""
+        proc = self._proc
+        if proc is None:
+            return
+        deadline = time.monotonic() + _REAP_GRACE_S
+        while proc.poll() is None and time.monotonic() < deadline:
+            await asyncio.sleep(_POLL_S)
+        if proc.poll() is None:
+            log.error("control API: process %s did not exit; killing it", proc.pid)
+            with contextlib.suppress(ProcessLookupError):
+                proc.kill()
+            while proc.poll() is None:
+                await asyncio.sleep(_POLL_S)
+
+    async def stop(self, timeout_s: float) -> None:
+        """SIGTERM the child (uvicorn finishes what it is answering), SIGKILL after
+        ``timeout_s``; no restart follows."""
+        self._stopping = True
+        if self._stop_event is not None:
+            self._stop_event.set()
+        proc = self._proc
+        if proc is None:
+            return
+        if proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        while proc.poll() is None and time.monotonic() < deadline:
+            await asyncio.sleep(_POLL_S)
+        if proc.poll() is None:
+            log.error(
+                "control API: process %s did not stop in %g s; killing it", proc.pid, timeout_s
+            )
+            with contextlib.suppress(ProcessLookupError):
+                proc.kill()
+            while proc.poll() is None:
+                await asyncio.sleep(_POLL_S)
+        self.serving = False
+        self.detail = f"stopped: process {proc.pid} {exit_text(proc.returncode)}"
+        if self._session is not None:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await asyncio.wait_for(self._session, 1.0)
