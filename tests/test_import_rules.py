@@ -94,15 +94,22 @@ def test_the_checker_sees_a_forbidden_import(tmp_path: Path) -> None:
     assert "alice.service.daemon" in imported_modules(source)
 
 
-def test_importing_the_monitor_loads_nothing_of_the_daemon() -> None:
+def alice_modules_loaded_by(modules: str) -> list[str]:
+    """The ``alice`` modules a fresh interpreter has loaded after ``import <modules>``."""
     code = (
-        "import sys, alice.monitor.cli, alice.monitor.dashboard, alice.monitor.record\n"
+        f"import sys, {modules}\n"
         "print('\\n'.join(sorted(m for m in sys.modules if m.startswith('alice'))))"
     )
     done = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
     )
-    loaded = done.stdout.split()
+    return done.stdout.split()
+
+
+def test_importing_the_monitor_loads_nothing_of_the_daemon() -> None:
+    loaded = alice_modules_loaded_by(
+        "alice.monitor.cli, alice.monitor.dashboard, alice.monitor.record"
+    )
     assert "alice.monitor.cli" in loaded
     allowed = ("alice.monitor", "alice.telemetry", "alice.contract", "alice.errors", "alice.config")
     assert [m for m in loaded if m != "alice" and not m.startswith(allowed)] == []
@@ -115,3 +122,13 @@ def test_the_contract_loader_imports_nothing_of_alice() -> None:
     assert [m for m in imported_modules(loader) if m.startswith("alice")] == []
     build = imported_modules(ALICE / "contract" / "build.py")
     assert not any(m.startswith(("alice.service", "alice.monitor", "alice.devices")) for m in build)
+
+
+def test_the_api_process_loads_nothing_of_the_daemon() -> None:
+    """``python -m alice.api.child`` (``[api] isolation = "process"``) parses HTTP for the
+    robot: it reaches the robot only through the control channel, so it loads the API, the
+    contract and ``alice.control``, never the stages, devices, learners or telemetry."""
+    loaded = alice_modules_loaded_by("alice.api.child")
+    assert "alice.api.child" in loaded
+    allowed = ("alice.api", "alice.contract", "alice.control", "alice.errors", "alice.threads")
+    assert [m for m in loaded if m != "alice" and not m.startswith(allowed)] == []

@@ -71,10 +71,12 @@ def main(argv: list[str] | None = None) -> int:
     if not isinstance(config, ChildConfig):
         log.error("the daemon sent no configuration")
         return 2
-    _die_with(config.parent_pid)
     settings = config.settings
-    if settings.process_nice:
-        os.nice(settings.process_nice)
+    # Linux nice is per thread: set it before any thread starts, so that all inherit it
+    inherited = os.getpriority(os.PRIO_PROCESS, 0)
+    if settings.process_nice > inherited:  # the value itself, as thread_nice; never lower
+        os.setpriority(os.PRIO_PROCESS, 0, settings.process_nice)
+    _die_with(config.parent_pid)
     if settings.switch_interval_ms > 0:
         sys.setswitchinterval(settings.switch_interval_ms / 1e3)
     server_box: list[object] = []

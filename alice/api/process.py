@@ -92,6 +92,7 @@ class ApiProcess:
         self.restarts = 0
         self.serving = False
         self.detail = "not started"
+        self.last_exit = ""  # how the previous child ended, shown until the next one does
         self._proc: subprocess.Popen[bytes] | None = None
         self._session: asyncio.Task[None] | None = None
         self._hello: asyncio.Future[int] | None = None
@@ -189,7 +190,7 @@ class ApiProcess:
 
     def _on_hello(self, pid: int) -> None:
         self.serving = True
-        self.detail = f"process {self.pid}, {self.restarts} restarts"
+        self.detail = f"process {self.pid}, {self.restarts} restarts{self.last_exit}"
         if self._hello is not None and not self._hello.done():
             self._hello.set_result(pid)
         if self.restarts:
@@ -214,6 +215,7 @@ class ApiProcess:
                 backoff_s = self.restart_min_s
             proc = self._proc
             how = exit_text(proc.returncode if proc is not None else None)
+            self.last_exit = f" (the last one, process {self.pid}, {how})"
             self.detail = f"down: process {self.pid} {how}; restarting in {backoff_s:g} s"
             log.error(
                 "control API: process %s %s; starting another in %g s", self.pid, how, backoff_s
