@@ -82,30 +82,61 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def rss_mib(pid: int) -> float:
+def api_children(pid: int) -> list[int]:
+    """The daemon's API process (``[api] isolation = "process"``: comm ``alice-api``)."""
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            for child in (task / "children").read_text().split():
+                with contextlib.suppress(OSError):
+                    if Path(f"/proc/{child}/comm").read_text().strip() == "alice-api":
+                        found.append(int(child))
+    return found
+
+
+def _rss_of(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
     return float("nan")
 
 
+def rss_mib(pid: int) -> float:
+    """RSS of the daemon and its API process together (a leak in either counts)."""
+    total = _rss_of(pid)
+    for child in api_children(pid):
+        with contextlib.suppress(OSError):
+            total += _rss_of(child)
+    return total
+
+
+def _cpu_s(stat: str) -> tuple[str, float]:
+    name = stat[stat.index("(") + 1 : stat.rindex(")")]
+    fields = stat.rsplit(")", 1)[1].split()
+    return name, (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
 def thread_cpu_s(pid: int) -> dict[str, float]:
-    """CPU seconds of the daemon's main thread (the control loop), its ``api`` thread, and
-    the whole process."""
+    """CPU seconds of the daemon's main thread (the control loop), of the API (its ``api``
+    thread, or its whole ``alice-api`` process), and of both processes."""
     out = {"main": 0.0, "api": 0.0, "all": 0.0}
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
-            stat = (task / "stat").read_text()
+            name, seconds = _cpu_s((task / "stat").read_text())
         except OSError:
             continue
-        name = stat[stat.index("(") + 1 : stat.rindex(")")]
-        fields = stat.rsplit(")", 1)[1].split()
-        seconds = (int(fields[11]) + int(fields[12])) / CLK_TCK
         out["all"] += seconds
         if task.name == str(pid):
             out["main"] += seconds
         elif name == "api":
             out["api"] += seconds
+    for child in api_children(pid):
+        try:
+            _, seconds = _cpu_s(Path(f"/proc/{child}/stat").read_text())
+        except OSError:
+            continue
+        out["all"] += seconds
+        out["api"] += seconds
     return out
 
 

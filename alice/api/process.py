@@ -229,7 +229,7 @@ class ApiProcess:
             self.restarts += 1
             try:
                 self._spawn()
-            except OSError as exc:
+            except Exception as exc:  # logged and retried: never the task group's end
                 log.error("control API: cannot start a process: %s", exc)
                 self._session = None
                 self._started_at = time.monotonic()

@@ -91,6 +91,13 @@ def test_unit_is_a_watched_notify_service_that_restarts_on_failure() -> None:
     assert "--config /etc/alice/alice.toml" in one("Service", "ExecStart")
 
 
+def test_a_stop_reaches_the_daemon_first_and_the_api_child_last() -> None:
+    """KillMode=mixed: SIGTERM to the daemon alone, which stops its API process before it
+    parks and saves; SIGKILL for every process of the unit only at TimeoutStopSec."""
+    assert one("Service", "KillMode") == "mixed"
+    assert re.fullmatch(r"\d+s", one("Service", "TimeoutStopSec"))
+
+
 def test_restart_policy_sees_the_shutdown_failures() -> None:
     """A stop that left the servos unparked or a table unsaved exits 9/10/11; the unit must
     count those as failures: Restart=on-failure (not on-abnormal, which ignores exit codes),
