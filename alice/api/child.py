@@ -67,10 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     channel = socket.socket(fileno=args.channel_fd)
     listen = socket.socket(fileno=args.listen_fd)
     channel.settimeout(30)
-    _, _, config = FrameReader(channel).reply()
-    if not isinstance(config, ChildConfig):
-        log.error("the daemon sent no configuration")
-        return 2
+    head, _ = FrameReader(channel).frame()
+    config = ChildConfig.from_wire(head)
     settings = config.settings
     # Linux nice is per thread: set it before any thread starts, so that all inherit it
     inherited = os.getpriority(os.PRIO_PROCESS, 0)

@@ -1,16 +1,15 @@
 """The control API's process and the daemon talk over one unix socket pair (``api.isolation
 = "process"``): the child asks, the daemon's control loop answers.
 
-Only the child parses HTTP. What it sends the daemon is small and checked on arrival: a
-request is a frame ``>II`` (header length, blob length), a JSON header ``{"id", "call",
-"args", "deadline"}`` and, for a template only, the decoded image's raw bytes as the blob.
-The daemon never unpickles anything from the child: it accepts only the calls of
-:data:`CALLS`, rebuilds each argument with the models of ``alice.control`` and refuses a
-frame past its size limits by closing the pair (which the supervisor sees as a dead child).
-An answer goes the other way, from the trusted daemon to its own child, as a pickle after a
-``>I`` length: ``(id, "ok", value)``, ``(id, "rejected", reason)`` — raised in the child as
-:class:`ControlRejectedError`, so the API answers 409 as it always did — or
-``(id, "failed", text)``.
+Only the child parses HTTP. Both directions use one frame: ``>II`` (header length, blob
+length), a JSON header, and a raw blob — a template's decoded pixels in a request, a JPEG in
+the answer to ``latest_jpeg``; nothing is pickled either way. A request is ``{"id", "call",
+"args", "deadline"}``: the daemon accepts only the calls of :data:`CALLS`, rebuilds each
+argument with the models of ``alice.control`` and refuses a frame past its size limits by
+closing the pair (which the supervisor sees as a dead child). An answer is ``{"id",
+"outcome", "value"}``: ``ok`` with the value in JSON (a model's ``model_dump(mode="json")``,
+rebuilt by the child with the same model), ``rejected`` with a reason — raised in the child
+as :class:`ControlRejectedError`, so the API answers 409 as it always did — or ``failed``.
 
 ``deadline`` is a ``time.monotonic()`` instant (the clock is system-wide on Linux): a request
 the control loop reaches after it is answered "rejected" without being run, because the
@@ -19,8 +18,9 @@ child has stopped waiting for it — an intent is never carried out late.
 :class:`RemoteControl` is the child's :class:`RobotControl` (a blocking call per method,
 reads kept for ``max_age_s`` as in the thread design); :class:`ControlEndpoint` is the
 daemon's side, run as a task on the control loop: each call is one of the robot's own
-bounded methods, timed into ``alice_api_control_loop_seconds_total``. A template's locator
-is prepared on a worker thread of the daemon (``api-template``), only swapped in on the loop.
+bounded methods, timed into ``alice_api_control_loop_seconds_total`` with the decoding of
+its request and the encoding of its answer. A template's locator is prepared on a worker
+thread of the daemon (``api-template``), only swapped in on the loop.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import pickle
 import socket
 import struct
 import threading
@@ -37,24 +36,27 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from alice.api.crossing import CachedCalls, PreparesTemplates, call_metrics
 from alice.control import (
     CONTROLLER_NAMES,
     ControlRejectedError,
+    Health,
+    JpegFrame,
     Metric,
+    MetricKind,
     Params,
     Region,
     RobotControl,
+    Status,
 )
 from alice.threads import named_executor
 
 log = logging.getLogger(__name__)
 
-_REQUEST_HEAD = struct.Struct(">II")
-_REPLY_HEAD = struct.Struct(">I")
-MAX_HEADER_BYTES = 64 * 1024
+_HEAD = struct.Struct(">II")
+MAX_HEADER_BYTES = 1024 * 1024  # a metrics answer is the largest header (≈ 10 KiB)
 READS = ("status", "health", "metrics", "latest_jpeg", "controller", "params")
 WRITES = (
     "select_controller",
@@ -74,27 +76,76 @@ class ChannelClosedError(ConnectionError):
 
 
 # ------------------------------------------------------------------ frames
+def encode_frame(head: dict[str, Any], blob: bytes = b"") -> bytes:
+    raw = json.dumps(head, separators=(",", ":"), allow_nan=False).encode()
+    return _HEAD.pack(len(raw), len(blob)) + raw + blob
+
+
 def encode_request(
     ident: int, call: str, args: dict[str, Any], deadline: float, blob: bytes = b""
 ) -> bytes:
-    head = json.dumps(
-        {"id": ident, "call": call, "args": args, "deadline": deadline}, separators=(",", ":")
-    ).encode()
-    return _REQUEST_HEAD.pack(len(head), len(blob)) + head + blob
+    return encode_frame({"id": ident, "call": call, "args": args, "deadline": deadline}, blob)
+
+
+def _to_wire(value: Any) -> tuple[Any, bytes]:
+    """A robot call's result as JSON (and a blob): models, metrics, a JPEG frame."""
+    if isinstance(value, BaseModel):
+        return value.model_dump(mode="json"), b""
+    if isinstance(value, JpegFrame):
+        head = {
+            "seq": value.seq,
+            "t_s": value.t_s,
+            "overlay_drawn": value.overlay_drawn,
+            "box_px": value.box_px,
+            "target_lost": value.target_lost,
+            "label": value.label,
+        }
+        return head, value.data
+    if isinstance(value, list) and all(isinstance(m, Metric) for m in value):
+        return [[m.name, m.help, int(m.kind), m.value, dict(m.labels)] for m in value], b""
+    return value, b""  # a controller name, or None
 
 
 def encode_reply(ident: int, outcome: str, value: Any) -> bytes:
-    body = pickle.dumps((ident, outcome, value), protocol=pickle.HIGHEST_PROTOCOL)
-    return _REPLY_HEAD.pack(len(body)) + body
+    wire, blob = _to_wire(value)
+    return encode_frame({"id": ident, "outcome": outcome, "value": wire}, blob)
 
 
-def encode_config(config: Any) -> bytes:
-    """The daemon's first frame to the child: its settings and token (pickled, trusted)."""
-    return encode_reply(0, "config", config)
+def _metrics(wire: Any, _blob: bytes) -> list[Metric]:
+    return [Metric(n, h, MetricKind(k), float(v), dict(labels)) for n, h, k, v, labels in wire]
+
+
+def _jpeg(wire: Any, blob: bytes) -> JpegFrame | None:
+    if wire is None:
+        return None
+    raw = wire["box_px"]
+    box = None if raw is None else (float(raw[0]), float(raw[1]), float(raw[2]), float(raw[3]))
+    return JpegFrame(
+        seq=int(wire["seq"]),
+        t_s=float(wire["t_s"]),
+        data=blob,
+        overlay_drawn=bool(wire["overlay_drawn"]),
+        box_px=box,
+        target_lost=bool(wire["target_lost"]),
+        label=str(wire["label"]),
+    )
+
+
+# how the child rebuilds each call's answer (the calls not named answer None)
+_FROM_WIRE: dict[str, Callable[[Any, bytes], Any]] = {
+    "status": lambda v, _b: Status.model_validate(v),
+    "health": lambda v, _b: Health.model_validate(v),
+    "params": lambda v, _b: Params.model_validate(v),
+    "set_params": lambda v, _b: Params.model_validate(v),
+    "lock_region": lambda v, _b: Region.model_validate(v),
+    "controller": lambda v, _b: str(v),
+    "metrics": _metrics,
+    "latest_jpeg": _jpeg,
+}
 
 
 class FrameReader:
-    """Blocking reads of whole reply frames from a socket; a read that times out keeps what
+    """Blocking reads of whole frames from a socket; a read that times out keeps what
     arrived, so the next one goes on from there."""
 
     def __init__(self, sock: socket.socket) -> None:
@@ -108,14 +159,15 @@ class FrameReader:
                 raise ChannelClosedError("the daemon closed the control channel")
             self._buf += chunk
 
-    def reply(self) -> tuple[int, str, Any]:
-        self._need(_REPLY_HEAD.size)
-        (size,) = _REPLY_HEAD.unpack_from(self._buf)
-        self._need(_REPLY_HEAD.size + size)
-        body = bytes(self._buf[_REPLY_HEAD.size : _REPLY_HEAD.size + size])
-        del self._buf[: _REPLY_HEAD.size + size]
-        ident, outcome, value = pickle.loads(body)  # from the daemon that started us
-        return int(ident), str(outcome), value
+    def frame(self) -> tuple[dict[str, Any], bytes]:
+        self._need(_HEAD.size)
+        head_len, blob_len = _HEAD.unpack_from(self._buf)
+        total = _HEAD.size + head_len + blob_len
+        self._need(total)
+        head = json.loads(bytes(self._buf[_HEAD.size : _HEAD.size + head_len]))
+        blob = bytes(self._buf[_HEAD.size + head_len : total])
+        del self._buf[:total]
+        return head, blob
 
 
 # ------------------------------------------------------------------ the child's side
@@ -174,8 +226,8 @@ class RemoteControl(CachedCalls):
                     if left_s <= 0:
                         raise TimeoutError
                     self.sock.settimeout(left_s)
-                    got, outcome, value = self._reader.reply()
-                    if got == ident:
+                    head, blob = self._reader.frame()
+                    if head.get("id") == ident:
                         break  # earlier ones were answers the caller no longer waited for
             except TimeoutError:
                 raise ControlRejectedError(
@@ -187,8 +239,10 @@ class RemoteControl(CachedCalls):
                 if self._on_closed is not None:
                     self._on_closed()
                 raise ControlRejectedError(_GONE) from None
+        outcome, value = head.get("outcome"), head.get("value")
         if outcome == "ok":
-            return value
+            decode = _FROM_WIRE.get(name)
+            return None if decode is None else decode(value, blob)
         if outcome == "rejected":
             raise ControlRejectedError(str(value))
         raise RuntimeError(f"the robot failed to {name}: {value}")
@@ -263,6 +317,7 @@ class ControlEndpoint:
         self.late = 0
         self.loop_s: dict[str, float] = {}
         self.loop_max_s: dict[str, float] = {}
+        self._latest_s = 0.0
         self._prepare_pool: Any = None
 
     def metrics(self) -> list[Metric]:
@@ -282,10 +337,10 @@ class ControlEndpoint:
         daemon does not accept (raises :class:`BadRequestError`)."""
         while True:
             try:
-                head = await reader.readexactly(_REQUEST_HEAD.size)
+                head = await reader.readexactly(_HEAD.size)
             except asyncio.IncompleteReadError:
                 return
-            head_len, blob_len = _REQUEST_HEAD.unpack(head)
+            head_len, blob_len = _HEAD.unpack(head)
             if head_len > MAX_HEADER_BYTES or blob_len > self.max_blob_bytes:
                 raise BadRequestError(f"a {head_len} + {blob_len} byte request is too large")
             try:
@@ -307,7 +362,10 @@ class ControlEndpoint:
             else:
                 args = request.get("args", {})
                 outcome, value = await self._answer(call, args, blob, deadline, on_hello)
-            writer.write(encode_reply(ident, outcome, value))
+            t0 = time.perf_counter()
+            reply = encode_reply(ident, outcome, value)
+            self._charge(call, time.perf_counter() - t0)  # the answer's encoding is loop time too
+            writer.write(reply)
             await writer.drain()
 
     async def _answer(
@@ -322,7 +380,9 @@ class ControlEndpoint:
             pid = wire.get("pid") if isinstance(wire, dict) else None
             on_hello(int(pid) if isinstance(pid, int) else 0)
             return "ok", None
+        t0 = time.perf_counter()
         args = _decode_args(call, wire, blob, self.max_blob_bytes)
+        decode_s = time.perf_counter() - t0
         fn: Callable[..., Any] = getattr(self.control, call)
         if call == "set_template" and isinstance(self.control, PreparesTemplates):
             if self._prepare_pool is None:
@@ -338,9 +398,11 @@ class ControlEndpoint:
                 self.late += 1
                 return "rejected", _LATE
             fn, args, call = self.control.install_template, (prepared,), "set_template"
-        return self._timed(call, fn, args)
+        return self._timed(call, fn, args, decode_s)
 
-    def _timed(self, call: str, fn: Callable[..., Any], args: tuple[Any, ...]) -> tuple[str, Any]:
+    def _timed(
+        self, call: str, fn: Callable[..., Any], args: tuple[Any, ...], decode_s: float
+    ) -> tuple[str, Any]:
         self.calls += 1
         t0 = time.perf_counter()
         try:
@@ -353,7 +415,14 @@ class ControlEndpoint:
         except Exception as exc:  # a fault in one call is that call's answer, not the loop's
             log.exception("control API call %s failed", call)
             outcome, value = "failed", f"{type(exc).__name__}: {exc}"
-        took_s = time.perf_counter() - t0
-        self.loop_s[call] = self.loop_s.get(call, 0.0) + took_s
-        self.loop_max_s[call] = max(self.loop_max_s.get(call, 0.0), took_s)
+        self._charge(call, decode_s + time.perf_counter() - t0, new=True)
         return outcome, value
+
+    def _charge(self, call: str, took_s: float, *, new: bool = False) -> None:
+        """Count ``took_s`` of control-loop time to ``call``: a new call's, or more of the
+        latest one's (its answer's encoding), so that the longest is one call's whole cost."""
+        if call == HELLO:
+            return
+        self.loop_s[call] = self.loop_s.get(call, 0.0) + took_s
+        self._latest_s = took_s if new else self._latest_s + took_s
+        self.loop_max_s[call] = max(self.loop_max_s.get(call, 0.0), self._latest_s)

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from alice.api.access import ApiToken
-from alice.api.ipc import BadRequestError, ControlEndpoint, encode_config
+from alice.api.ipc import BadRequestError, ControlEndpoint, encode_frame
 from alice.api.models import ApiSettings
 from alice.control import ComponentHealth, Metric, MetricKind, RobotControl
 from alice.errors import AliceError
@@ -47,11 +47,33 @@ _POLL_S = 0.05
 
 @dataclass(frozen=True)
 class ChildConfig:
-    """What the daemon sends its API child first (pickled over the pair; never argv/env)."""
+    """What the daemon sends its API child first, over the pair (never on its command line
+    or in its environment, where other users could read the token)."""
 
     settings: ApiSettings
     token: ApiToken
     parent_pid: int
+
+    def frame(self) -> bytes:
+        settings = self.settings.model_dump(mode="json", exclude={"token"})
+        token = {
+            "value": self.token.value,
+            "source": self.token.source,
+            "generated": self.token.generated,
+        }
+        return encode_frame(
+            {"config": {"settings": settings, "token": token, "parent_pid": self.parent_pid}}
+        )
+
+    @classmethod
+    def from_wire(cls, head: dict[str, Any]) -> ChildConfig:
+        config = head["config"]
+        token = config["token"]
+        return cls(
+            ApiSettings.model_validate(config["settings"]),
+            ApiToken(str(token["value"]), str(token["source"]), bool(token["generated"])),
+            int(config["parent_pid"]),
+        )
 
 
 def exit_text(returncode: int | None) -> str:
@@ -170,7 +192,7 @@ class ApiProcess:
             raise
         finally:
             theirs.close()
-        ours.sendall(encode_config(ChildConfig(self.settings, self.token, os.getpid())))
+        ours.sendall(ChildConfig(self.settings, self.token, os.getpid()).frame())
         ours.setblocking(False)
         self._proc, self.pid = proc, proc.pid
         self._started_at = time.monotonic()
