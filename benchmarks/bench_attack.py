@@ -61,6 +61,8 @@ import cv2
 import httpx
 import numpy as np
 
+from alice.doctor.probe import api_children, rss_mib  # the daemon and its API process
+
 TOKEN = "attack-bench-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 OPERATOR = "127.0.0.1"
@@ -80,34 +82,6 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def api_children(pid: int) -> list[int]:
-    """The daemon's API process (``[api] isolation = "process"``: comm ``alice-api``)."""
-    found = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        with contextlib.suppress(OSError):
-            for child in (task / "children").read_text().split():
-                with contextlib.suppress(OSError):
-                    if Path(f"/proc/{child}/comm").read_text().strip() == "alice-api":
-                        found.append(int(child))
-    return found
-
-
-def _rss_of(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
-
-
-def rss_mib(pid: int) -> float:
-    """RSS of the daemon and its API process together (a leak in either counts)."""
-    total = _rss_of(pid)
-    for child in api_children(pid):
-        with contextlib.suppress(OSError):
-            total += _rss_of(child)
-    return total
 
 
 def _cpu_s(stat: str) -> tuple[str, float]:

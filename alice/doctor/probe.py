@@ -17,6 +17,7 @@ daemon: it is measured exactly as the robot runs it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 import signal
@@ -85,24 +86,52 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def thread_cpu_s(pid: int) -> dict[str, float]:
-    """CPU seconds by thread name (threads of the same name summed)."""
-    out: dict[str, float] = {}
+API_PROCESS = "alice-api"  # the control API's own process (alice.api.child)
+
+
+def api_children(pid: int) -> list[int]:
+    """The daemon's API process, if it runs one (``[api] isolation = "process"``)."""
+    found = []
     for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            for child in (task / "children").read_text().split():
+                with contextlib.suppress(OSError):
+                    if Path(f"/proc/{child}/comm").read_text().strip() == API_PROCESS:
+                        found.append(int(child))
+    return found
+
+
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds by thread name (threads of the same name summed); the API process's
+    whole CPU under its name ``alice-api``: it is part of the daemon's cost."""
+    out: dict[str, float] = {}
+    tasks = [task for child in api_children(pid) for task in Path(f"/proc/{child}/task").iterdir()]
+    for task in [*Path(f"/proc/{pid}/task").iterdir(), *tasks]:
         try:
             name = (task / "comm").read_text().strip()
             fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
         except OSError:
             continue  # the thread ended between listing and reading
+        if task.parent.parent.name != str(pid):
+            name = API_PROCESS
         out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / CLK_TCK
     return out
 
 
-def rss_mib(pid: int) -> float:
+def _rss_of(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
     return 0.0
+
+
+def rss_mib(pid: int) -> float:
+    """RSS of the daemon and its API process together."""
+    total = _rss_of(pid)
+    for child in api_children(pid):
+        with contextlib.suppress(OSError):
+            total += _rss_of(child)
+    return total
 
 
 def parse_metrics(text: str) -> dict[str, float]:
