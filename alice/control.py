@@ -266,7 +266,7 @@ class Health(BaseModel):
 
     ok: bool = Field(description="false when camera, link or servo is not ok")
     components: dict[str, ComponentHealth] = Field(
-        default_factory=dict, description="camera, locator, link, servo, coverage, store"
+        default_factory=dict, description="camera, locator, link, servo, coverage, store, api"
     )
 
 

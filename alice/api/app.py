@@ -1,18 +1,21 @@
-"""The HTTP control API (FastAPI), served by uvicorn on its own thread and event loop.
+"""The HTTP control API (FastAPI), served by uvicorn in a process or on a thread of its own.
 
 ``create_app(control, settings)`` builds the application over a :class:`RobotControl`;
-``build_server(app, settings)`` wraps it in a uvicorn server. The daemon runs it with
-``await server.serve_in_thread(sockets)`` as one task of its ``TaskGroup``: uvicorn then
-parses HTTP on a thread of its own (uvloop), never on the control loop, and the daemon hands
-it a ``alice.api.crossing.LoopCrossingControl`` so each robot call runs on the control loop.
-``await server.serve()`` still serves in the caller's loop. Stop either with
-``server.should_exit = True``. The server binds its own socket (a port in use is a clear
-error, not ``sys.exit``) and installs no signal handlers: the daemon owns SIGTERM/SIGINT.
+``build_server(app, settings)`` wraps it in a uvicorn server. By default the daemon binds
+the port (:func:`bind_api_socket`) and the API runs in its own process
+(``alice.api.process``, ``alice.api.child``): there ``await server.serve([sock])`` serves on
+the child's main thread over an ``alice.api.ipc.RemoteControl``. With ``[api] isolation =
+"thread"`` the daemon runs ``await server.serve_in_thread(sockets)`` as one task of its
+``TaskGroup``: uvicorn then parses HTTP on a thread of its own (uvloop), never on the control
+loop, and the daemon hands it a ``alice.api.crossing.LoopCrossingControl`` so each robot call
+runs on the control loop. Stop either with ``server.should_exit = True``. The server binds
+its own socket unless given one (a port in use is a clear error, not ``sys.exit``) and
+installs no signal handlers: the daemon (or the child) owns SIGTERM/SIGINT.
 
 Reads (health, status, controller, params, metrics, view, stream) are open; every mutating
 endpoint needs ``Authorization: Bearer <token>`` (see ``alice.api.access``), checked by the
 gate (``alice.api.gate``) before any body byte is read; connection limits and timeouts are
-``alice.api.connections``. The OpenAPI schema is built when the server thread starts.
+``alice.api.connections``. The OpenAPI schema is built before the server accepts connections.
 """
 
 from __future__ import annotations

@@ -46,7 +46,7 @@ from alice.api.app import UvicornApiServer, bind_api_socket, build_server, creat
 from alice.api.crossing import LoopCrossingControl
 from alice.api.process import ApiProcess
 from alice.clock import MonotonicClock
-from alice.control import EpisodeSummary
+from alice.control import ComponentHealth, EpisodeSummary
 from alice.devices import Devices, open_devices
 from alice.errors import AliceError, DeviceError
 from alice.latest import Latest
@@ -126,6 +126,10 @@ class ShutdownReport:
         status = self.exit_status
         head = "alice: stopped" if status is ExitStatus.OK else f"alice: stopped, exit {status}"
         return f"{head}: " + "; ".join(parts)
+
+
+def _api_on_thread() -> ComponentHealth:
+    return ComponentHealth(ok=True, detail='thread "api" of the daemon (isolation = thread)')
 
 
 def _step_range(limits: ServoLimits) -> tuple[float, float]:
@@ -241,6 +245,7 @@ class TaskGraph:
                 )
                 app = create_app(control, api, token)
                 self.server = build_server(app, self.settings.api)
+                self.robot.extra_components["api"] = _api_on_thread
                 self._socket = self.server.bind()  # a port in use fails here, before READY
                 self.server.config.load()  # uvicorn's set-up now, not in the first servo cycles
             self.api_port = int(self._socket.getsockname()[1])

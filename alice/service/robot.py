@@ -142,13 +142,18 @@ class RobotParts:
     gc: GcPauses = field(default_factory=GcPauses)
 
 
+def _api_off() -> ComponentHealth:
+    return ComponentHealth(ok=True, detail="not served ([api] enabled = false)")
+
+
 class Robot:
     """``RobotControl`` over the daemon's stages (see the module docstring)."""
 
     def __init__(self, parts: RobotParts) -> None:
         self.parts = parts
-        # components the daemon adds beside the stages' own (the API process: "api")
-        self.extra_components: dict[str, Callable[[], ComponentHealth]] = {}
+        # components the daemon adds beside the stages' own: "api", how the control API is
+        # served (its process's state with isolation = "process")
+        self.extra_components: dict[str, Callable[[], ComponentHealth]] = {"api": _api_off}
 
     # ---------------------------------------------------------------- read-outs
     def status(self) -> Status:

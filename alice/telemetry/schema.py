@@ -225,6 +225,8 @@ HEALTH_COMPONENTS: dict[str, str] = {
     "store": "learned tables: ok until a save fails",
     "control": "control stage: steps, episodes, frame_to_command_p99_ms; not ok while parked",
     "runtime": "garbage collector pauses since start-up (gc0_collections … gc_total_ms)",
+    "api": "the control API: its process (pid, restarts, how the last one ended; not ok while "
+    "it is down), or its thread, or not served",
 }
 """The components of every health record, by name, with what each one's entry says."""
 

@@ -166,7 +166,7 @@ def test_the_thread_isolation_still_serves_from_inside_the_daemon(tmp_path: Path
     robot = start(tmp_path, "threaded", ALICE_API__ISOLATION="thread")
     try:
         report = wait_until(lambda: health(robot), WAIT_S, "/health")
-        assert "api" not in report["components"]  # type: ignore[operator]
+        assert "thread" in report["components"]["api"]["detail"]  # type: ignore[index]
         comms = {
             (Path(f"/proc/{robot.proc.pid}/task") / tid / "comm").read_text().strip()
             for tid in os.listdir(f"/proc/{robot.proc.pid}/task")
