@@ -61,6 +61,8 @@ import cv2
 import httpx
 import numpy as np
 
+from alice.doctor.probe import api_children, rss_mib  # the daemon and its API process
+
 TOKEN = "attack-bench-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 OPERATOR = "127.0.0.1"
@@ -82,30 +84,33 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def rss_mib(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
+def _cpu_s(stat: str) -> tuple[str, float]:
+    name = stat[stat.index("(") + 1 : stat.rindex(")")]
+    fields = stat.rsplit(")", 1)[1].split()
+    return name, (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
 def thread_cpu_s(pid: int) -> dict[str, float]:
-    """CPU seconds of the daemon's main thread (the control loop), its ``api`` thread, and
-    the whole process."""
+    """CPU seconds of the daemon's main thread (the control loop), of the API (its ``api``
+    thread, or its whole ``alice-api`` process), and of both processes."""
     out = {"main": 0.0, "api": 0.0, "all": 0.0}
     for task in Path(f"/proc/{pid}/task").iterdir():
         try:
-            stat = (task / "stat").read_text()
+            name, seconds = _cpu_s((task / "stat").read_text())
         except OSError:
             continue
-        name = stat[stat.index("(") + 1 : stat.rindex(")")]
-        fields = stat.rsplit(")", 1)[1].split()
-        seconds = (int(fields[11]) + int(fields[12])) / CLK_TCK
         out["all"] += seconds
         if task.name == str(pid):
             out["main"] += seconds
         elif name == "api":
             out["api"] += seconds
+    for child in api_children(pid):
+        try:
+            _, seconds = _cpu_s(Path(f"/proc/{child}/stat").read_text())
+        except OSError:
+            continue
+        out["all"] += seconds
+        out["api"] += seconds
     return out
 
 

@@ -1,18 +1,21 @@
-"""The HTTP control API (FastAPI), served by uvicorn on its own thread and event loop.
+"""The HTTP control API (FastAPI), served by uvicorn in a process or on a thread of its own.
 
 ``create_app(control, settings)`` builds the application over a :class:`RobotControl`;
-``build_server(app, settings)`` wraps it in a uvicorn server. The daemon runs it with
-``await server.serve_in_thread(sockets)`` as one task of its ``TaskGroup``: uvicorn then
-parses HTTP on a thread of its own (uvloop), never on the control loop, and the daemon hands
-it a ``alice.api.crossing.LoopCrossingControl`` so each robot call runs on the control loop.
-``await server.serve()`` still serves in the caller's loop. Stop either with
-``server.should_exit = True``. The server binds its own socket (a port in use is a clear
-error, not ``sys.exit``) and installs no signal handlers: the daemon owns SIGTERM/SIGINT.
+``build_server(app, settings)`` wraps it in a uvicorn server. By default the daemon binds
+the port (:func:`bind_api_socket`) and the API runs in its own process
+(``alice.api.process``, ``alice.api.child``): there ``await server.serve([sock])`` serves on
+the child's main thread over an ``alice.api.ipc.RemoteControl``. With ``[api] isolation =
+"thread"`` the daemon runs ``await server.serve_in_thread(sockets)`` as one task of its
+``TaskGroup``: uvicorn then parses HTTP on a thread of its own (uvloop), never on the control
+loop, and the daemon hands it a ``alice.api.crossing.LoopCrossingControl`` so each robot call
+runs on the control loop. Stop either with ``server.should_exit = True``. The server binds
+its own socket unless given one (a port in use is a clear error, not ``sys.exit``) and
+installs no signal handlers: the daemon (or the child) owns SIGTERM/SIGINT.
 
 Reads (health, status, controller, params, metrics, view, stream) are open; every mutating
 endpoint needs ``Authorization: Bearer <token>`` (see ``alice.api.access``), checked by the
 gate (``alice.api.gate``) before any body byte is read; connection limits and timeouts are
-``alice.api.connections``. The OpenAPI schema is built when the server thread starts.
+``alice.api.connections``. The OpenAPI schema is built before the server accepts connections.
 """
 
 from __future__ import annotations
@@ -686,37 +689,8 @@ class UvicornApiServer(uvicorn.Server):
         yield
 
     def bind(self) -> socket.socket:
-        """Listen on host:port, or raise a ConfigError naming both.
-
-        The socket is made with ``IPPROTO_TCP`` explicitly: asyncio only sets TCP_NODELAY on
-        accepted sockets whose protocol says TCP, and ``socket.create_server`` leaves it 0,
-        which costs every response a 40 ms Nagle/delayed-ACK stall.
-        """
-        host, port = self._settings.host.strip("[]"), self._settings.port
-        try:
-            family, kind, proto, _, address = socket.getaddrinfo(
-                host,
-                port,
-                type=socket.SOCK_STREAM,
-                proto=socket.IPPROTO_TCP,
-                flags=socket.AI_PASSIVE,
-            )[0]
-            sock = socket.socket(family, kind, proto)
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                if family == socket.AF_INET6:
-                    sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
-                sock.bind(address)
-                sock.listen(self.config.backlog)
-            except OSError:
-                sock.close()
-                raise
-        except OSError as exc:
-            raise ConfigError(
-                f"control API cannot listen on {host}:{port}: {exc.strerror or exc}; choose "
-                "another [api] port / host, or stop whatever holds that port"
-            ) from None
-        sock.setblocking(False)
+        """Listen on host:port (:func:`bind_api_socket`) and remember the port."""
+        sock = bind_api_socket(self._settings, self.config.backlog)
         self.bound_port = int(sock.getsockname()[1])
         return sock
 
@@ -762,7 +736,7 @@ class UvicornApiServer(uvicorn.Server):
             error: BaseException | None = None
             try:
                 with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
-                    runner.run(self._serve_here(sockets))
+                    runner.run(self.serve_with_schema(sockets))
             except BaseException as exc:  # handed to the waiting task, raised there
                 error = exc
             with contextlib.suppress(RuntimeError):  # the caller's loop has closed
@@ -776,9 +750,46 @@ class UvicornApiServer(uvicorn.Server):
             self.should_exit = True
             raise
 
-    async def _serve_here(self, sockets: list[socket.socket]) -> None:
-        self.app.openapi()  # now, on this thread: the first GET /openapi.json is then a copy
+    async def serve_with_schema(self, sockets: list[socket.socket]) -> None:
+        """Build the OpenAPI schema, then serve (on the caller's thread and loop)."""
+        self.app.openapi()  # now, here: the first GET /openapi.json is then a copy
         await self.serve(sockets)
+
+
+def bind_api_socket(settings: ApiSettings, backlog: int = 2048) -> socket.socket:
+    """Listen on ``[api]`` host:port, or raise a ConfigError naming both.
+
+    The socket is made with ``IPPROTO_TCP`` explicitly: asyncio only sets TCP_NODELAY on
+    accepted sockets whose protocol says TCP, and ``socket.create_server`` leaves it 0,
+    which costs every response a 40 ms Nagle/delayed-ACK stall. The daemon binds it itself
+    (a port in use fails before READY) and hands it to the API process.
+    """
+    host, port = settings.host.strip("[]"), settings.port
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(
+            host,
+            port,
+            type=socket.SOCK_STREAM,
+            proto=socket.IPPROTO_TCP,
+            flags=socket.AI_PASSIVE,
+        )[0]
+        sock = socket.socket(family, kind, proto)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if family == socket.AF_INET6:
+                sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+            sock.bind(address)
+            sock.listen(backlog)
+        except OSError:
+            sock.close()
+            raise
+    except OSError as exc:
+        raise ConfigError(
+            f"control API cannot listen on {host}:{port}: {exc.strerror or exc}; choose "
+            "another [api] port / host, or stop whatever holds that port"
+        ) from None
+    sock.setblocking(False)
+    return sock
 
 
 def build_server(app: FastAPI, settings: ApiSettings) -> UvicornApiServer:

@@ -9,7 +9,7 @@ picks up on its next step. Nothing here waits for the control loop.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -142,11 +142,18 @@ class RobotParts:
     gc: GcPauses = field(default_factory=GcPauses)
 
 
+def _api_off() -> ComponentHealth:
+    return ComponentHealth(ok=True, detail="not served ([api] enabled = false)")
+
+
 class Robot:
     """``RobotControl`` over the daemon's stages (see the module docstring)."""
 
     def __init__(self, parts: RobotParts) -> None:
         self.parts = parts
+        # components the daemon adds beside the stages' own: "api", how the control API is
+        # served (its process's state with isolation = "process")
+        self.extra_components: dict[str, Callable[[], ComponentHealth]] = {"api": _api_off}
 
     # ---------------------------------------------------------------- read-outs
     def status(self) -> Status:
@@ -236,6 +243,7 @@ class Robot:
                 detail=f"worker {p.pool.worker_pid}, {p.pool.restarts} restarts",
             ),
             "store": store_health(p.loop, now_s),
+            **{name: component() for name, component in self.extra_components.items()},
         }
 
     def health(self) -> Health:

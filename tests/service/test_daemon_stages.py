@@ -15,6 +15,7 @@ from alice.service.coverage import ProcessCoveragePool
 from alice.service.daemon import TaskGraph
 from alice.service.notify import SystemdNotifier
 from alice.service.settings import load_settings
+from alice.servo.scheduler import CycleReport
 from alice.telemetry.publisher import NullTelemetry
 
 pytestmark = pytest.mark.timeout(60)
@@ -81,3 +82,26 @@ async def test_the_published_state_record_is_the_one_built_from_the_status(
     data = state_data(now_s, graph.robot.state_fields(), graph.timing, 0.02)
     reference = state_record(now_s, graph.robot.status(), graph.timing, 0.02)
     assert StateRecord.model_validate(data).to_json_bytes() == reference.to_json_bytes()
+
+
+async def test_the_pose_history_holds_what_each_cycle_sent(graph: TaskGraph) -> None:
+    """The base of a move is where the pulses the host *sent* put the camera — on time, not
+    a STATUS that trails them — with the servo arriving at its own speed."""
+    limits = graph.settings.servo.limits
+    pan_speed = limits.pan.speed_us_per_s / (limits.pan.us_per_deg * limits.pan.deg_per_step)
+    t_s = graph.clock.now_s()
+    graph.poses.clear()
+    unsent = CycleReport(1, t_s, 0.0, 0, False, (True,) * 5, None)
+    graph._on_cycle(unsent)
+    assert graph.poses.at(t_s) is None  # nothing went out: nothing to follow
+    centre = CycleReport(2, t_s, 0.0, 0, True, (False,) * 5, (1500, 1500, 1500, 1500, 1500))
+    graph._on_cycle(centre)
+    assert graph.poses.at(t_s) == pytest.approx((0.0, 0.0))
+    # +100 µs of pan (24 steps at 11.1 µs/° and 0.375°/step), −50 µs of tilt
+    moved = CycleReport(3, t_s + 0.02, 0.0, 0, True, (False,) * 5, (1600, 1450, 1500, 1500, 1500))
+    graph._on_cycle(moved)
+    assert graph.poses.at(t_s + 0.02) == pytest.approx((0.0, 0.0))  # not there yet
+    pan, tilt = graph.poses.at(t_s + 0.025) or (None, None)
+    assert pan == pytest.approx(pan_speed * 0.005)
+    assert graph.poses.at(t_s + 0.2) == pytest.approx((24.0, -12.0))
+    assert tilt is not None and -12.0 < tilt < 0.0
