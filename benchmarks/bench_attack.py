@@ -622,8 +622,20 @@ async def main(args: argparse.Namespace) -> list[Window]:
         key, _, value = item.partition("=")
         env[key] = value
     cmd = [sys.executable, "-m", "alice", "run", "--sim", "--config", str(write_config(tmp, port))]
+    cpuset = Path(args.daemon_cpuset) / "cgroup.procs" if args.daemon_cpuset else None
+
+    def join_cpuset() -> None:  # in the child, before exec: the daemon and all it starts
+        if cpuset is not None:
+            cpuset.write_text(str(os.getpid()))
+
     proc = await asyncio.create_subprocess_exec(
-        *cmd, "--log-level", "ERROR", stdout=asyncio.subprocess.DEVNULL, env=env, cwd=tmp
+        *cmd,
+        "--log-level",
+        "ERROR",
+        stdout=asyncio.subprocess.DEVNULL,
+        env=env,
+        cwd=tmp,
+        preexec_fn=join_cpuset,
     )
     windows: list[Window] = []
     if args.client_nice:  # after the daemon started: it keeps nice 0
@@ -682,6 +694,12 @@ if __name__ == "__main__":
         default=0,
         help="nice value of this process (attackers and operator) once the daemon runs: on the "
         "robot the attacker's CPU is another machine's, here it shares the daemon's 2 cores",
+    )
+    parser.add_argument(
+        "--daemon-cpuset",
+        default="",
+        help="a cgroup v1 cpuset directory (e.g. /sys/fs/cgroup/cpuset/bench) the daemon runs "
+        "in, so that the attackers, in this process, use other CPUs — as another machine would",
     )
     args = parser.parse_args()
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
