@@ -301,3 +301,51 @@ def test_install_script_is_valid_bash_and_executable() -> None:
         == 0
     )
     assert os.access(INSTALL, os.X_OK)
+
+
+def _syscalls(group: str, seen: set[str] | None = None) -> set[str]:
+    """The system calls of a systemd syscall group, nested groups expanded."""
+    seen = set() if seen is None else seen
+    listing = subprocess.run(
+        ["systemd-analyze", "syscall-filter", group],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    calls: set[str] = set()
+    for raw in listing.splitlines()[1:]:
+        name = raw.split("#", 1)[0].strip()
+        if not name:
+            continue
+        if name.startswith("@"):
+            if name not in seen:
+                seen.add(name)
+                calls |= _syscalls(name, seen)
+        else:
+            calls.add(name)
+    return calls
+
+
+def test_the_syscall_filter_allows_what_the_daemon_and_its_api_process_do() -> None:
+    """SystemCallFilter= in the unit must admit starting the API process (fork/clone +
+    execve), its socket pair, its nice value (setpriority), its parent-death signal (prctl)
+    and the scheduler calls — or under systemd the child dies with EPERM at start."""
+    allowed: set[str] = set()
+    denied: set[str] = set()
+    for entry in values("Service", "SystemCallFilter"):
+        target = denied if entry.startswith("~") else allowed
+        for group in entry.lstrip("~").split():
+            target |= _syscalls(group) if group.startswith("@") else {group}
+    assert len(allowed) > 100  # the groups really expanded
+    needed = {
+        "clone",
+        "clone3",
+        "execve",
+        "socketpair",
+        "setpriority",
+        "prctl",
+        "getppid",
+        "sched_setscheduler",
+        "sched_getaffinity",
+    }
+    assert needed <= allowed - denied, sorted(needed - (allowed - denied))
