@@ -106,6 +106,7 @@ def row(label: str, m: Measurement) -> str:
         f"| {label} | {m.wall_s:.0f} | {m.cpu_no_sim_pct:.1f} % | "
         f"{m.missed_windows} of {m.cycles} | "
         f"{m.lateness_p99_ms:.2f} ms | {m.frame_rate_hz:.1f} | "
+        f"{m.frames_dropped / m.wall_s if m.wall_s > 0 else 0.0:.2f} | "
         f"{m.frame_to_command_p99_ms:.1f} ms | {m.watchdog_max_gap_s:.2f} s | "
         f"{m.rss_start_mib:.0f} → {m.rss_end_mib:.0f} MiB | {m.exit_code} |"
     )
@@ -151,9 +152,9 @@ def main() -> int:
     print(f"load average after: {os.getloadavg()}; confined run {args.seconds:.0f} s")
     print(
         "\n| run | s | CPU (no sim devices) | missed windows | lateness p99 | frames/s located "
-        "| frame → command p99 | longest watchdog silence | RSS | exit |"
+        "| frames/s dropped | frame → command p99 | longest watchdog silence | RSS | exit |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, m in runs:
         print(row(name, m))
     print(

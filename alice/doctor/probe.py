@@ -74,6 +74,7 @@ class Measurement:
     rss_end_mib: float
     exit_code: int | None
     stderr_tail: str = ""
+    frames_dropped: int = 0  # camera frames never located (replaced by a newer one)
 
     @property
     def frame_rate_hz(self) -> float:
@@ -287,6 +288,7 @@ def measure(request: ProbeRequest) -> Measurement:
         missed_windows=delta("alice_servo_missed_windows_total"),
         lateness_p99_ms=m1.get("alice_servo_lateness_p99_ms", float("nan")),
         frames_located=delta("alice_frames_located_total"),
+        frames_dropped=delta("alice_frames_dropped_total"),
         frame_to_command_p99_ms=m1.get("alice_frame_to_command_p99_ms", float("nan")),
         watchdog_pings=len(pings),
         watchdog_max_gap_s=max(gaps),

@@ -371,6 +371,8 @@ class TaskGraph:
                 self._warn("camera", str(exc))
                 await asyncio.sleep(_ERROR_PAUSE_S)  # a closed camera raises at once
                 continue
+            if after and frame.seq > after + 1:  # the camera replaced frames not yet read
+                self.loop_state.frames_dropped_capture += frame.seq - after - 1
             after = frame.seq
             self.frames.put(frame, frame.t_s)
             self._locate_worker.offer(frame)
@@ -391,6 +393,7 @@ class TaskGraph:
 
     def _located(self, frame: Frame, target: Target | None, locate_ms: float) -> None:
         self.timing.locate_ms = locate_ms
+        self.loop_state.frames_dropped_locate = self._locate_worker.skipped
         self._offer_frame(frame, target)
         if target is not None:
             self.loop_state.frames_located += 1

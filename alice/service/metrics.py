@@ -29,6 +29,13 @@ def robot_metrics(p: RobotParts) -> list[Metric]:
         Metric("alice_steps_total", "controller steps since start", counter, p.bank.steps_total),
         Metric("alice_episodes_total", "episodes finished", counter, p.loop.episodes_finished),
         Metric("alice_frames_located_total", "frames located", counter, p.loop.frames_located),
+        Metric(
+            "alice_frames_dropped_total",
+            "camera frames never located (a newer frame replaced them before the capture stage"
+            " or the locate thread took them)",
+            counter,
+            p.loop.frames_dropped_capture + p.loop.frames_dropped_locate,
+        ),
         Metric("alice_servo_cycles_total", "servo cycles run", counter, sched.cycles),
         Metric(
             "alice_servo_missed_windows_total",

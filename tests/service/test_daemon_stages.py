@@ -4,13 +4,18 @@ the camera's pose at the frame's capture time."""
 
 from __future__ import annotations
 
+import asyncio
+import dataclasses
 from collections.abc import AsyncIterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from alice.devices import open_devices
-from alice.messages import Target
+from alice.errors import DeviceError
+from alice.latest import Latest
+from alice.messages import Frame, Target
 from alice.service.coverage import ProcessCoveragePool
 from alice.service.daemon import TaskGraph
 from alice.service.notify import SystemdNotifier
@@ -105,3 +110,28 @@ async def test_the_pose_history_holds_what_each_cycle_sent(graph: TaskGraph) -> 
     assert pan == pytest.approx(pan_speed * 0.005)
     assert graph.poses.at(t_s + 0.2) == pytest.approx((24.0, -12.0))
     assert tilt is not None and -12.0 < tilt < 0.0
+
+
+async def test_camera_frames_the_capture_stage_never_read_are_counted_dropped(
+    graph: TaskGraph,
+) -> None:
+    """Every camera frame is located or counted as dropped: a seq gap between two reads is
+    frames the camera replaced before the capture stage took them."""
+    image = np.zeros((120, 160, 3), np.uint8)
+    delivered = iter([Frame(image, seq, graph.clock.now_s()) for seq in (1, 2, 5, 6, 10)])
+
+    class GappyCamera:
+        async def wait_frame(self, after_seq: int = 0, **_: object) -> Frame:
+            try:
+                return next(delivered)
+            except StopIteration:
+                graph._running = False
+                raise DeviceError("no more frames") from None
+
+    graph.devices = dataclasses.replace(graph.devices, camera=GappyCamera())  # type: ignore[arg-type]
+    graph.frames = Latest(graph.clock)  # no start-up frame: the first read starts the count
+    graph._running = True
+    await asyncio.wait_for(graph._capture(), 10)
+    assert graph.loop_state.frames_dropped_capture == 2 + 3  # 3, 4 and 7, 8, 9
+    names = {m.name: m.value for m in graph.robot.metrics()}
+    assert names["alice_frames_dropped_total"] == 5 + graph._locate_worker.skipped
