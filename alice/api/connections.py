@@ -14,9 +14,9 @@ request whose headers do not finish, so a few dozen silent connections answer ev
   line and headers → 431 naming the limit, parsed no further;
 * **connection caps** (:class:`ConnectionBook`, shared by the server's connections): at most
   ``max_connections_per_peer`` from one address (beyond: 503, closed at once); at
-  ``max_connections`` a new connection **reclaims** the oldest idle keep-alive or lingering
-  connection, else the oldest one still sending its headers — the connection that has made the
-  least progress for the longest goes, a new client always gets in;
+  ``max_connections`` a new connection **reclaims** the oldest idle keep-alive connection,
+  else the oldest lingering one (already answered), else the oldest one still sending its
+  headers — a new client always gets in;
 * **the operator's reserve**: beyond ``max_requests_in_flight`` requests being handled a new
   one is answered 503, except ``GET /health`` and requests carrying the valid token;
 * **lingering close**: an answer given before the body was read (401, 413, 431) ends with a
@@ -124,18 +124,21 @@ class ConnectionBook:
         return None
 
     def _reclaimable(self, now_s: float) -> GuardedProtocol | None:
-        """Idle first, then the oldest stalled head, then a lingering one; never one still
-        being answered. A head is stalled once part of it was read and it is still not
-        complete, or once it has been open ``MIN_HEAD_AGE_S`` without a byte."""
+        """Idle first, then the oldest lingering one, then the oldest stalled head; never one
+        still being answered. A lingering connection has had its answer already; a head may
+        be an honest client whose request is on its way (one was measured losing its park to
+        a multipart flood's lingering connections when heads went first). A head is stalled
+        once part of it was read and it is still not complete, or once it has been open
+        ``MIN_HEAD_AGE_S`` without a byte."""
         head = linger = None
         for conn in self.open:
             if conn.phase is Phase.IDLE:
                 return conn
-            if conn.phase is Phase.HEAD and head is None and conn.stalled(now_s):
-                head = conn
-            elif conn.phase is Phase.LINGER and linger is None:
+            if conn.phase is Phase.LINGER and linger is None:
                 linger = conn
-        return head or linger
+            elif conn.phase is Phase.HEAD and head is None and conn.stalled(now_s):
+                head = conn
+        return linger or head
 
     def leave(self, conn: GuardedProtocol) -> None:
         if self.open.pop(conn, 0) is None:
