@@ -77,14 +77,19 @@ def test_view_shows_the_stream_and_its_plots_update(tmp_path: Path) -> None:
                 "window.aliceView.drawnByPage >= 3 && window.aliceView.box !== null",
                 timeout=JS_TIMEOUT_MS,
             )
-            edge = page.evaluate(
+            # the 3×3 pixels around the middle of the box's top edge: the stroke may fall
+            # between pixel rows and be blended with the image in any one of them
+            pixels = page.evaluate(
                 "(() => { const [x, y, w, h] = window.aliceView.box;"
                 " const g = document.getElementById('view').getContext('2d');"
-                " return Array.from(g.getImageData(Math.round(x + w / 2), Math.round(y), 1, 1)"
-                ".data); })()"
+                " const d = g.getImageData(Math.round(x + w / 2) - 1, Math.round(y) - 1, 3, 3)"
+                ".data; const out = [];"
+                " for (let i = 0; i < d.length; i += 4) out.push([d[i], d[i + 1], d[i + 2]]);"
+                " return out; })()"
             )
-            green, red = edge[1] > 200 and edge[0] < 120, edge[0] > 200 and edge[1] < 120
-            assert green or red, edge  # the box's top edge is drawn (red while lost)
+            green = any(p[1] > 200 and p[0] < 120 for p in pixels)
+            red = any(p[0] > 200 and p[1] < 120 for p in pixels)
+            assert green or red, pixels  # the box's top edge is drawn (red while lost)
             rows = page.inner_text("#status")
             assert "controller" in rows and "last_episode" not in rows  # objects stay out
             shot = ROOT / "build" / "view-plots.png"
