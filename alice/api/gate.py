@@ -84,7 +84,12 @@ class MemoryTrim:
 
     def after(self, body_bytes: int) -> None:
         """Note a body of ``body_bytes`` just handled; maybe schedule a trim."""
-        if self._trim is None or body_bytes < self.LARGE_BYTES or self._pending:
+        if body_bytes >= self.LARGE_BYTES:
+            self.soon()
+
+    def soon(self) -> None:
+        """Schedule a trim (at most one per ``every_s``) on a worker thread."""
+        if self._trim is None or self._pending:
             return
         self._pending = True
         delay_s = max(0.0, self._last_s + self.every_s - time.monotonic())

@@ -39,6 +39,7 @@ import numpy as np
 from pydantic import BaseModel, ValidationError
 
 from alice.api.crossing import CachedCalls, PreparesTemplates, call_metrics
+from alice.api.gate import MemoryTrim
 from alice.control import (
     CONTROLLER_NAMES,
     ControlRejectedError,
@@ -319,6 +320,9 @@ class ControlEndpoint:
         self.loop_max_s: dict[str, float] = {}
         self._latest_s = 0.0
         self._prepare_pool: Any = None
+        # A template's decode and locator set-up free megabytes on the worker thread's
+        # arena; hand them back like the API process does (bench_attack: +5 MiB without).
+        self.memory = MemoryTrim()
 
     def metrics(self) -> list[Metric]:
         return call_metrics(self.calls, self.loop_s, self.loop_max_s)
@@ -398,6 +402,7 @@ class ControlEndpoint:
                 self.late += 1
                 return "rejected", _LATE
             fn, args, call = self.control.install_template, (prepared,), "set_template"
+            self.memory.soon()
         return self._timed(call, fn, args, decode_s)
 
     def _timed(

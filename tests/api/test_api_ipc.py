@@ -110,6 +110,22 @@ def test_a_template_is_prepared_off_the_loop_and_installed_on_it(pair: Pair) -> 
     assert np.array_equal(pair.robot.templates[-1], image)
 
 
+def test_an_installed_template_hands_its_freed_heap_back(pair: Pair) -> None:
+    image = np.random.default_rng(2).integers(0, 256, (30, 40, 3), dtype=np.uint8)
+    control = RemoteControl(pair.ours, max_age_s=0.0)
+    memory = pair.endpoint.memory
+    memory.every_s = 0.2
+    control.set_template(image)
+    control.set_template(image)  # the second's trim waits `every_s` after the first's
+    deadline = time.monotonic() + 10
+    while memory.trims < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert memory.trims == 2
+    control.park_servos()  # not a template: no trim of its own
+    time.sleep(memory.every_s + 0.3)
+    assert memory.trims == 2
+
+
 def test_a_stalled_loop_is_a_refusal_and_the_intent_never_runs_late(pair: Pair) -> None:
     control = RemoteControl(pair.ours, max_age_s=0.0, timeout_s=0.1)
     pair.loop.call_soon_threadsafe(time.sleep, 0.5)  # the control loop is stuck for 0.5 s
