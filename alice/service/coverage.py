@@ -56,6 +56,13 @@ class CoverageSettings(BaseModel):
     start_method: StartMethod = Field(default="forkserver", description="how the worker is started")
     timeout_s: float = Field(default=5.0, gt=0.0, le=600.0, description="limit for one computation")
     retries: int = Field(default=1, ge=0, le=3, description="re-runs after a worker died")
+    worker_nice: int = Field(
+        default=10,
+        ge=0,
+        le=19,
+        description="the worker's nice value: below the control loop, so a ν̄ computation"
+        " never takes the CPU from a servo window on a small board",
+    )
 
 
 class CoverageWorkerError(AliceError):
@@ -109,13 +116,15 @@ def _context(start_method: StartMethod) -> multiprocessing.context.BaseContext:
 _WARM_UP = CoverageRequest(np.zeros((0, 4), dtype=np.float64))
 
 
-def _worker_init() -> None:
-    """In the worker: leave Ctrl-C to the daemon (a terminal sends SIGINT to the group), and
-    exit when the daemon dies.
+def _worker_init(nice: int = 0) -> None:
+    """In the worker: lower its priority by ``nice``, leave Ctrl-C to the daemon (a terminal
+    sends SIGINT to the group), and exit when the daemon dies.
 
     A worker holds both ends of its own call queue, so a daemon killed with SIGKILL would
     leave it (and the fork server, which lives while any worker does) blocked for ever.
     """
+    if nice:
+        os.nice(nice)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent = multiprocessing.parent_process()
     if parent is not None:
@@ -133,9 +142,14 @@ class ProcessCoveragePool:
     """One worker process running ``compute_nu_bar``; replaced whenever it breaks."""
 
     def __init__(
-        self, start_method: StartMethod = "forkserver", shutdown_grace_s: float = 2.0
+        self,
+        start_method: StartMethod = "forkserver",
+        shutdown_grace_s: float = 2.0,
+        *,
+        nice: int = 0,
     ) -> None:
         self.start_method: StartMethod = start_method
+        self.nice = nice
         self.shutdown_grace_s = shutdown_grace_s
         self._pool: ProcessPoolExecutor | None = None
         self._worker_pid: int | None = None
@@ -161,7 +175,10 @@ class ProcessCoveragePool:
 
     async def _launch(self) -> None:
         pool = ProcessPoolExecutor(
-            max_workers=1, mp_context=_context(self.start_method), initializer=_worker_init
+            max_workers=1,
+            mp_context=_context(self.start_method),
+            initializer=_worker_init,
+            initargs=(self.nice,),
         )
         self._launches += 1
         loop = asyncio.get_running_loop()

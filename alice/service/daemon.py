@@ -1,16 +1,19 @@
 """The onboard daemon: every stage as one task of one ``asyncio.TaskGroup``.
 
-    capture ─Latest[Frame]─▶ locate ─Latest[Target]─▶ control ─setpoints─▶ servo (20 ms)
-                               │ frames ≤ 10 Hz                 │ episode end
-                               ▼                                ▼
-       telemetry (Zenoh) ◀─ state, episode, health     coverage worker ─ν̄─▶ control
+    camera thread ─tap─▶ locate thread ─one callback─▶ control step ─setpoints─▶ servo (20 ms)
+                               │ frames ≤ 10 Hz          (on the loop)  │ episode end
+                               ▼                                        ▼
+       telemetry (Zenoh) ◀─ state, episode, health             coverage worker ─ν̄─▶ control
        control API (uvicorn, own process) ─ calls over a socket pair to this loop ─▶ Robot
 
-Stages hand over through single-slot mailboxes stamped with the frame's capture time: the
-control stage never acts on a target older than ``loop.max_target_age_ms`` and the servo
-scheduler holds a channel whose setpoint is older than ``servo.stale_after_ms``. Locating
-runs in a worker thread (OpenCV releases the GIL), ν̄ in a worker process, table saves in a
-thread: nothing slow sits on the loop. The HTTP server parses requests in its own process
+A camera that can be tapped (``SimCamera``, ``OpenCvCamera``) hands each frame to the locate
+thread from its own thread; the event loop first hears of a frame when it has been located,
+as one callback that runs the control step. (A camera without a tap is polled by a capture
+task.) Everything is stamped with the frame's capture time: the control step never acts on
+a target older than ``loop.max_target_age_ms`` and the servo scheduler holds a channel whose
+setpoint is older than ``servo.stale_after_ms``. Locating runs in a worker thread (OpenCV
+releases the GIL), ν̄ in a worker process, table saves in a thread: nothing slow sits on
+the loop. The HTTP server parses requests in its own process
 (``alice.api.process``; or, with ``[api] isolation = "thread"``, on its own thread and event
 loop): each robot call it makes is answered on this loop, one bounded call at a time.
 systemd gets READY once the devices are up and WATCHDOG pings only from servo cycles that
@@ -69,6 +72,7 @@ from alice.servo.scheduler import CycleReport, ServoScheduler
 from alice.telemetry.frames import FrameAnnotations
 from alice.telemetry.publisher import TelemetrySink, telemetry_sink
 from alice.telemetry.settings import monitor_command
+from alice.vision.camera import TappableCamera
 
 log = logging.getLogger(__name__)
 
@@ -165,7 +169,6 @@ class TaskGraph:
         self.telemetry = telemetry
         self.notifier = notifier
         self.frames: Latest[Frame] = Latest(self.clock)
-        self.targets: Latest[Target] = Latest(self.clock)
         self.loop_state = LoopState()
         self.timing = StepTiming()
         self.poses = PoseHistory(speed_steps_per_s=_servo_speeds(settings.servo.limits))
@@ -215,6 +218,7 @@ class TaskGraph:
         self._warned: dict[str, tuple[str, float]] = {}
         # its own thread: CPU shows per stage
         self._locate_worker = LocateWorker(self.target.locate, self._located, self._locate_fault)
+        self._tapped_seq = 0  # the last seq the camera's tap handed on (its thread only)
         self._pan_range = _step_range(settings.servo.limits.pan)
         self._tilt_range = _step_range(settings.servo.limits.tilt)
         self.server: UvicornApiServer | None = None  # isolation = "thread"
@@ -287,9 +291,9 @@ class TaskGraph:
         sock = self._socket
         try:
             async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._capture(), name="capture")
+                if not isinstance(self.devices.camera, TappableCamera):
+                    tg.create_task(self._capture(), name="capture")
                 tg.create_task(self._locate(), name="locate")
-                tg.create_task(self._control(), name="control")
                 tg.create_task(self.scheduler.run(), name="servo")
                 tg.create_task(self._health(), name="health")
                 tg.create_task(self._saver(), name="saver")
@@ -361,7 +365,16 @@ class TaskGraph:
             self._warned[stage] = (message, now_s)
 
     # ------------------------------------------------------------------ stages
+    def _camera_frame(self, frame: Frame) -> None:
+        """The camera's tap, on the camera's thread: count skipped seqs, hand the frame on."""
+        after = self._tapped_seq
+        if after and frame.seq > after + 1:
+            self.loop_state.frames_dropped_capture += frame.seq - after - 1
+        self._tapped_seq = frame.seq
+        self._locate_worker.offer(frame)
+
     async def _capture(self) -> None:
+        """For a camera without a tap: wait for each frame on the loop and hand it on."""
         camera, newest = self.devices.camera, self.frames.peek()
         after = 0 if newest is None else newest.value.seq
         while self._running:
@@ -374,30 +387,46 @@ class TaskGraph:
             if after and frame.seq > after + 1:  # the camera replaced frames not yet read
                 self.loop_state.frames_dropped_capture += frame.seq - after - 1
             after = frame.seq
-            self.frames.put(frame, frame.t_s)
             self._locate_worker.offer(frame)
 
     async def _locate(self) -> None:
         """Run the locate thread while the stages run (``LocateWorker``: the newest frame
-        offered by ``_capture`` is located there; each result comes back as one callback,
-        ``_located``, on this loop)."""
-        worker = self._locate_worker
+        offered by the camera's tap or ``_capture`` is located there; each result comes back
+        as one callback, ``_located``, on this loop)."""
+        worker, camera = self._locate_worker, self.devices.camera
         worker.start(asyncio.get_running_loop())
         first = self.frames.peek()  # the start-up frame, put before the stages started
         if first is not None:
+            self._tapped_seq = first.value.seq
             worker.offer(first.value)
+        tap = camera.tap if isinstance(camera, TappableCamera) else None
+        if tap is not None:
+            tap(self._camera_frame)
         try:
             await asyncio.Event().wait()  # until the task group is cancelled
         finally:
+            if tap is not None:
+                tap(None)
             worker.stop()
 
     def _located(self, frame: Frame, target: Target | None, locate_ms: float) -> None:
+        """A located frame, on the loop: publish it, and run the control step on it."""
         self.timing.locate_ms = locate_ms
         self.loop_state.frames_dropped_locate = self._locate_worker.skipped
+        self.frames.put(frame, frame.t_s)
         self._offer_frame(frame, target)
-        if target is not None:
-            self.loop_state.frames_located += 1
-            self.targets.put(target, frame.t_s)
+        if target is None or not self._running:
+            return
+        self.loop_state.frames_located += 1
+        try:
+            self._act(target)
+        except AliceError as exc:  # e.g. a non-finite offset: skip the step, keep going
+            self._warn("control", str(exc))
+        except Exception as exc:  # a fault skips this step; the servo cycle never stops
+            log.exception("control step failed")
+            self._warn("control", f"{type(exc).__name__}: {exc}")
+        while (finished := self.bank.take_finished()) is not None:
+            self._episode_finished(finished)
 
     def _locate_fault(self, exc: Exception) -> None:
         self._warn("locator", f"{type(exc).__name__}: {exc}")
@@ -411,20 +440,6 @@ class TaskGraph:
             box = (self.settings.vision.template_w_px, self.settings.vision.template_h_px)
             annotations = FrameAnnotations.from_target(target, (w_px, h_px), box, label)
         self.telemetry.offer_frame(frame, annotations)
-
-    async def _control(self) -> None:
-        seq = 0
-        while self._running:
-            item = await self.targets.wait_newer(seq, timeout_s=_WAIT_S)
-            if item is None:
-                continue
-            seq = item.seq
-            try:
-                self._act(item.value)
-            except AliceError as exc:  # e.g. a non-finite offset: skip the step, keep going
-                self._warn("control", str(exc))
-            while (finished := self.bank.take_finished()) is not None:
-                self._episode_finished(finished)
 
     def _act(self, target: Target) -> None:
         """One control step on a fresh target: learn, choose, command the servos."""
@@ -613,7 +628,7 @@ async def run_daemon(
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop, sig.name)
-    pool = ProcessCoveragePool(settings.coverage.start_method)
+    pool = ProcessCoveragePool(settings.coverage.start_method, nice=settings.coverage.worker_nice)
     graph: TaskGraph | None = None
     report: ShutdownReport | None = None
     cv2.setNumThreads(settings.vision.opencv_threads)

@@ -15,6 +15,13 @@ into a ``Frame`` with ``alice.vision.acquisition.delivered_frame``, the code the
 camera uses: the simulated daemon pays the decode a real camera costs. The encode is the
 simulated camera's own cost (about 0.7 ms at 640×480 q80), on its own thread.
 
+Two ways to take frames, as from the robot's camera: ``wait_frame`` on the event loop (the
+frame is rendered on a worker thread when asked for, paced at ``fps``), or a ``tap``: the
+camera then renders on its own paced thread and hands each frame to the tap there, and the
+event loop is woken only while something waits (``alice.vision.arrivals``) — what
+``OpenCvCamera``'s reader thread does, so the simulated daemon's loop pays what the robot's
+pays.
+
 Options: illumination drift (a global gain ``1 + drift_gain·sin(2π t / drift_period_s)``,
 the time-of-day lighting the paper blames for its classical tracker's error), sensor noise
 (Gaussian, σ in grey levels, drawn from a pre-generated bank at a random offset each frame)
@@ -25,6 +32,8 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
+import time
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -35,10 +44,12 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from alice.clock import Clock, MonotonicClock
+from alice.errors import DeviceError
 from alice.messages import Frame
 from alice.sim.scene import BgrImage, Sprite, background, insulator
-from alice.threads import named_executor
+from alice.threads import name_os_thread, named_executor
 from alice.vision.acquisition import PixelFormat, delivered_frame
+from alice.vision.arrivals import FrameArrivals, FrameTap
 from alice.vision.camera import CameraHealth, CameraState
 from alice.vision.camera_controls import CameraControls
 
@@ -107,6 +118,9 @@ class SimCamera:
         self._closed = False
         self._executor: ThreadPoolExecutor | None = None  # made by the first wait_frame
         self._pipeline: deque[BgrImage] | None = None  # frames in flight (delay_frames)
+        self._arrivals = FrameArrivals("sim camera")
+        self._pacer: threading.Thread | None = None  # renders at fps once tapped
+        self._stop = threading.Event()
 
     # -- the Camera protocol ------------------------------------------------------------
     def read(self) -> Frame:
@@ -157,11 +171,51 @@ class SimCamera:
             age_ms = (self._clock.now_s() - last.t_s) * 1000.0
             if max_age_ms is None or age_ms <= max_age_ms:
                 return last
+        if self._pacer is not None:
+            return await self._wait_paced(after_seq, max_age_ms, timeout_ms)
         if last is not None:
             await self._clock.sleep_until(last.t_s + 1.0 / self.settings.fps)
         if self._executor is None:
             self._executor = named_executor("sim-camera")
         return await asyncio.get_running_loop().run_in_executor(self._executor, self.read)
+
+    def tap(self, on_frame: FrameTap | None) -> None:
+        """Render on the camera's own thread at ``fps`` from now on, and call
+        ``on_frame(frame)`` there with each frame (``None`` removes the tap; the thread goes
+        on rendering for ``wait_frame`` until the camera closes)."""
+        self._arrivals.set_tap(on_frame)
+        if on_frame is not None and self._pacer is None and not self._closed:
+            self._pacer = threading.Thread(target=self._pace, name="sim-camera", daemon=True)
+            self._pacer.start()
+
+    async def _wait_paced(
+        self, after_seq: int, max_age_ms: float | None, timeout_ms: float | None
+    ) -> Frame:
+        def fresh() -> Frame | None:
+            last = self._last
+            if last is None or last.seq <= after_seq:
+                return None
+            if max_age_ms is not None and (self._clock.now_s() - last.t_s) * 1e3 > max_age_ms:
+                return None
+            return last
+
+        frame = await self._arrivals.until(fresh, None if timeout_ms is None else timeout_ms / 1e3)
+        if frame is None:
+            raise DeviceError(f"sim camera: no frame after #{after_seq} within {timeout_ms:g} ms")
+        return frame
+
+    def _pace(self) -> None:
+        name_os_thread("sim-camera")
+        period_s = 1.0 / self.settings.fps
+        next_s = time.monotonic()
+        while not self._stop.is_set():
+            frame = self.read()
+            self._arrivals.arrived(frame)
+            next_s += period_s
+            now_s = time.monotonic()
+            if next_s < now_s - period_s:  # fell behind by more than a frame: start afresh
+                next_s = now_s
+            self._stop.wait(max(0.0, next_s - now_s))
 
     def health(self) -> CameraHealth:
         last = self._last
@@ -175,6 +229,10 @@ class SimCamera:
 
     async def aclose(self) -> None:
         self._closed = True
+        self._stop.set()
+        self._arrivals.set_tap(None)
+        if self._pacer is not None:
+            await asyncio.to_thread(self._pacer.join, 2.0)
         if self._executor is not None:
             self._executor.shutdown(wait=False)
             self._executor = None

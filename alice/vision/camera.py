@@ -1,10 +1,12 @@
-"""The camera seam: newest frame, an async wait for a fresh one, health, close."""
+"""The camera seam: newest frame, an async wait for a fresh one, health, close; and for
+cameras with a thread of their own, a tap that gets each frame there."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from alice.messages import Frame
 from alice.vision.camera_controls import CameraControls
@@ -57,3 +59,15 @@ class Camera(Protocol):
         ...
 
     async def aclose(self) -> None: ...
+
+
+@runtime_checkable
+class TappableCamera(Protocol):
+    """A camera with a thread of its own that can hand each new frame to a callable there
+    (``alice.vision.arrivals``): the daemon's frames then reach the locate thread without
+    waking the event loop."""
+
+    def tap(self, on_frame: Callable[[Frame], None] | None) -> None:
+        """Call ``on_frame(frame)`` on the camera's thread with each new frame from now on;
+        ``None`` stops it. ``on_frame`` must be quick and must not block."""
+        ...

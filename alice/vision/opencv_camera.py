@@ -15,7 +15,8 @@ sessions keep failing without delivering a frame. Every change is visible in ``h
 A device whose reads never return cannot always be reopened in the same process: after
 ``max_stuck_readers`` abandoned readers the camera stops opening new ones and says so.
 The event loop only ever takes a lock for a pointer swap: ``wait_frame`` is woken through
-``loop.call_soon_threadsafe``.
+``loop.call_soon_threadsafe``, and only while it waits; a ``tap`` gets each frame on the
+reader thread instead, without the loop (``alice.vision.arrivals``).
 
 A live camera is asked for its pixel format (``fourcc``: MJPG, YUYV, or ``auto`` = what
 the driver picks) and, with ``raw_frames`` on, delivers its buffers unconverted
@@ -30,7 +31,6 @@ YUYV buffer of the wrong size) is skipped and counted in ``health().bad_frames``
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import threading
 import time
@@ -45,6 +45,7 @@ from alice.errors import DeviceError
 from alice.messages import Frame
 from alice.threads import name_os_thread
 from alice.vision.acquisition import FrameDecodeError, delivered_frame
+from alice.vision.arrivals import FrameArrivals, FrameTap
 from alice.vision.camera import CameraHealth, CameraState
 from alice.vision.camera_controls import CameraControls, ControlRequest
 from alice.vision.sources import parse_source
@@ -170,8 +171,7 @@ class OpenCvCamera:
         self._controls: CameraControls | None = None
         self._closing = threading.Event()
         self._supervisor: threading.Thread | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._arrived = asyncio.Event()
+        self._arrivals = FrameArrivals(f"camera {self.source.text!r}")
 
     # -- lifecycle ------------------------------------------------------------------------
     async def __aenter__(self) -> OpenCvCamera:
@@ -185,8 +185,6 @@ class OpenCvCamera:
         """Start capturing (idempotent); call from the event loop that will wait on frames."""
         if self._supervisor is not None:
             return
-        self._loop = asyncio.get_running_loop()
-        self._arrived = asyncio.Event()
         self._supervisor = threading.Thread(target=self._supervise, name="camera-supervisor")
         self._supervisor.daemon = True
         self._supervisor.start()
@@ -209,25 +207,24 @@ class OpenCvCamera:
     async def wait_frame(
         self, after_seq: int = 0, max_age_ms: float | None = None, timeout_ms: float | None = None
     ) -> Frame:
-        loop = asyncio.get_running_loop()
-        deadline_s = None if timeout_ms is None else loop.time() + timeout_ms / 1000.0
-        while True:
+        def fresh() -> Frame | None:
             with self._lock:
                 frame = self._newest
-            now_s = time.monotonic()
-            young = frame is not None and (
-                max_age_ms is None or (now_s - frame.t_s) * 1000.0 <= max_age_ms
-            )
-            if frame is not None and frame.seq > after_seq and young:
-                return frame
-            arrived = self._arrived
-            remaining_s = None if deadline_s is None else deadline_s - loop.time()
-            if remaining_s is not None and remaining_s <= 0:
-                raise DeviceError(self._timeout_message(after_seq, max_age_ms, timeout_ms))
-            try:
-                await asyncio.wait_for(arrived.wait(), remaining_s)
-            except TimeoutError:
-                continue
+            if frame is None or frame.seq <= after_seq:
+                return None
+            if max_age_ms is not None and (time.monotonic() - frame.t_s) * 1000.0 > max_age_ms:
+                return None
+            return frame
+
+        frame = await self._arrivals.until(fresh, None if timeout_ms is None else timeout_ms / 1e3)
+        if frame is None:
+            raise DeviceError(self._timeout_message(after_seq, max_age_ms, timeout_ms))
+        return frame
+
+    def tap(self, on_frame: FrameTap | None) -> None:
+        """Call ``on_frame(frame)`` on the reader thread with each new frame (see
+        ``alice.vision.arrivals``); ``None`` removes it."""
+        self._arrivals.set_tap(on_frame)
 
     def health(self) -> CameraHealth:
         with self._lock:
@@ -417,13 +414,6 @@ class OpenCvCamera:
                 self._newest = Frame(None, self._seq, time.monotonic(), raw=raw)
             self._state = CameraState.OK
             self._error = ""
+            newest = self._newest
         session.frames += 1
-        loop = self._loop
-        if loop is not None and not loop.is_closed():
-            # RuntimeError: the loop closed between the check and the call.
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(self._wake)
-
-    def _wake(self) -> None:
-        self._arrived.set()
-        self._arrived = asyncio.Event()
+        self._arrivals.arrived(newest)

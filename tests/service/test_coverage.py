@@ -102,6 +102,17 @@ async def test_worker_computes_what_the_hand_calculation_says(start_method: str)
     assert objects.nu_bar == pytest.approx(1 / 2)
 
 
+async def test_the_worker_runs_below_the_control_loops_priority() -> None:
+    p = ProcessCoveragePool("forkserver", nice=7)
+    try:
+        await p.start()
+        assert p.worker_pid is not None
+        worker_nice = os.getpriority(os.PRIO_PROCESS, p.worker_pid)
+    finally:
+        await p.aclose()
+    assert worker_nice == min(19, os.getpriority(os.PRIO_PROCESS, 0) + 7)
+
+
 async def test_killed_worker_is_replaced_and_the_update_retried(
     pool: ProcessCoveragePool,
 ) -> None:

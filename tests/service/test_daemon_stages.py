@@ -135,3 +135,13 @@ async def test_camera_frames_the_capture_stage_never_read_are_counted_dropped(
     assert graph.loop_state.frames_dropped_capture == 2 + 3  # 3, 4 and 7, 8, 9
     names = {m.name: m.value for m in graph.robot.metrics()}
     assert names["alice_frames_dropped_total"] == 5 + graph._locate_worker.skipped
+
+
+async def test_seq_gaps_seen_by_the_cameras_tap_are_counted_dropped(graph: TaskGraph) -> None:
+    """The tap path (the camera's own thread hands frames on) counts gaps as capture does."""
+    image = np.zeros((120, 160, 3), np.uint8)
+    graph._tapped_seq = 0  # no start-up frame: the first tapped frame starts the count
+    for seq in (1, 2, 5, 6, 10):
+        graph._camera_frame(Frame(image, seq, graph.clock.now_s()))
+    assert graph.loop_state.frames_dropped_capture == 2 + 3
+    assert graph._tapped_seq == 10

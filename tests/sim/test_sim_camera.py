@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+
 import numpy as np
 import pytest
 
@@ -129,3 +131,40 @@ async def test_wait_frame_paces_at_the_frame_rate() -> None:
     assert b.t_s - a.t_s >= 1.0 / 200.0
     assert again is b
     assert cam.health().state == CameraState.CLOSED
+
+
+async def test_a_tapped_camera_renders_on_its_own_thread_and_still_serves_waiters() -> None:
+    import threading
+
+    from alice.clock import MonotonicClock
+    from alice.errors import DeviceError
+    from alice.messages import Frame
+    from alice.vision.camera import TappableCamera
+
+    cam = SimCamera(
+        lambda: (0.0, 0.0), lambda: (0.0, 0.0), SimCameraSettings(fps=100.0), MonotonicClock()
+    )
+    assert isinstance(cam, TappableCamera)
+    tapped: list[tuple[int, str]] = []
+    enough = threading.Event()
+
+    def tap(frame: Frame) -> None:
+        tapped.append((frame.seq, threading.current_thread().name))
+        if len(tapped) >= 5:
+            enough.set()
+
+    async with cam:
+        cam.tap(tap)
+        waited = await cam.wait_frame(0, timeout_ms=5000)
+        later = await cam.wait_frame(waited.seq, timeout_ms=5000)
+        assert await asyncio.to_thread(enough.wait, 10)
+        cam.tap(None)
+    seqs = [seq for seq, _ in tapped]
+    assert seqs == list(range(1, len(seqs) + 1))  # every frame, in order, none rendered twice
+    assert {name for _, name in tapped} == {"sim-camera"}
+    assert later.seq > waited.seq and later.seq <= cam.health().frames
+    count = cam.health().frames
+    await asyncio.sleep(0.1)
+    assert cam.health().frames == count  # closed: the thread stopped rendering
+    with pytest.raises(DeviceError, match="no frame after"):
+        await cam.wait_frame(count, timeout_ms=50)

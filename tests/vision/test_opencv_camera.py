@@ -229,3 +229,34 @@ async def test_readers_stuck_in_read_are_capped_and_reported(
     assert "2 reader threads are stuck inside read()" in h.last_error
     assert h.state == CameraState.VANISHED
     assert calls_at_cap == 2 and opener.calls["n"] == 2  # no third open while capped
+
+
+async def test_a_tap_gets_every_published_frame_on_the_reader_thread(
+    fake_capture,
+    scripted_opener,
+    frames_factory,  # type: ignore[no-untyped-def]
+) -> None:
+    import threading
+
+    from alice.messages import Frame
+    from alice.vision.camera import TappableCamera
+
+    opener = scripted_opener([fake_capture(frames_factory(12), after="stall")])
+    got: list[tuple[int, int]] = []
+    done = threading.Event()
+
+    def tap(frame: Frame) -> None:
+        got.append((frame.seq, threading.get_ident()))
+        if frame.seq >= 12:
+            done.set()
+
+    cam = OpenCvCamera("0", OpenCvCameraSettings(**FAST), opener=opener)
+    assert isinstance(cam, TappableCamera)
+    cam.tap(tap)
+    async with cam:
+        assert await asyncio.to_thread(done.wait, 10)
+        newest = cam.read()
+    assert [seq for seq, _ in got] == list(range(1, 13))
+    assert len({ident for _, ident in got}) == 1  # one reader session's thread…
+    assert got[0][1] != threading.get_ident()  # …not the event loop's
+    assert newest.seq == 12
