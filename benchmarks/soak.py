@@ -236,11 +236,46 @@ class Report:
     exit_code: int | None
     failures: list[str]
     gc: dict[str, float]
+    steal_s: dict[str, float] = field(default_factory=dict)
+    moments: dict[str, float] = field(default_factory=dict)
+
+
+def cpu_steal_s() -> dict[str, float]:
+    """Time each CPU (and "cpu", all) was stolen by the hypervisor since boot, in seconds:
+    a vCPU not running is a late servo cycle that no code of ours can prevent."""
+    hz = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    with open("/proc/stat") as f:
+        for line in f:
+            parts = line.split()
+            if parts and parts[0].startswith("cpu") and len(parts) > 8:
+                out[parts[0]] = int(parts[8]) / hz
+    return out
+
+
+def moments(health: dict[str, Any] | None) -> dict[str, float]:
+    """When (the daemon's monotonic clock) the latest cycle was due, the newest missed window
+    fell and each generation's longest GC pass began, with each one's distance to the latest
+    cycle: is the one slow moment of a run a collection?"""
+    components = (health or {}).get("components", {})
+    servo = components.get("servo", {}).get("counters", {})
+    gc = components.get("runtime", {}).get("counters", {})
+    out = {
+        "latest_cycle_due_s": float(servo.get("lateness_max_at_s", 0.0)),
+        "newest_missed_due_s": float(servo.get("missed_last_at_s", 0.0)),
+    }
+    for g in (0, 1, 2):
+        at_s = float(gc.get(f"gc{g}_max_at_s", 0.0))
+        out[f"gc{g}_longest_at_s"] = at_s
+        if at_s and out["latest_cycle_due_s"]:
+            out[f"gc{g}_longest_minus_latest_cycle_ms"] = (at_s - out["latest_cycle_due_s"]) * 1e3
+    return out
 
 
 def measure(args: argparse.Namespace, tmp: Path) -> Report:
     zenoh_port = free_port()
     load_before = os.getloadavg()
+    steal_before = cpu_steal_s()
     tel = Telemetry()
     with daemon(tmp, zenoh_port) as d:
         session = open_session(ZenohSettings(listen=[], connect=[f"tcp/127.0.0.1:{zenoh_port}"]))
@@ -283,7 +318,8 @@ def measure(args: argparse.Namespace, tmp: Path) -> Report:
         else:
             exit_code = d.proc.returncode
         errors = log_errors(d.log_path.read_text(errors="replace"))
-    return summarise(
+    steal_after = cpu_steal_s()
+    report = summarise(
         args,
         elapsed_s=elapsed_s,
         load_before=load_before,
@@ -294,6 +330,11 @@ def measure(args: argparse.Namespace, tmp: Path) -> Report:
         errors=errors,
         exit_code=exit_code,
     )
+    report.steal_s = {
+        cpu: round(steal_after[cpu] - t, 2) for cpu, t in steal_before.items() if cpu in steal_after
+    }
+    report.moments = moments(health)
+    return report
 
 
 def summarise(
@@ -421,6 +462,25 @@ def print_report(r: Report) -> None:
             for g in (0, 1, 2)
         )
         print(f"  GC pauses (event loop stopped): {pauses}")
+    m = r.moments
+    if m.get("latest_cycle_due_s"):
+        near = ", ".join(
+            f"gen {g} {m[f'gc{g}_longest_minus_latest_cycle_ms']:+.0f} ms"
+            for g in (0, 1, 2)
+            if f"gc{g}_longest_minus_latest_cycle_ms" in m
+        )
+        newest = m.get("newest_missed_due_s", 0.0)
+        missed = (
+            f"; newest missed window {(newest - m['latest_cycle_due_s']) * 1e3:+.0f} ms from it"
+            if newest
+            else ""
+        )
+        print(
+            f"  longest GC pass of each generation, from the latest cycle: {near or 'none'}{missed}"
+        )
+    if r.steal_s:
+        stolen = ", ".join(f"{cpu} {t:.2f} s" for cpu, t in sorted(r.steal_s.items()))
+        print(f"  CPU time stolen by the hypervisor during the run: {stolen}")
     print(f"  /status answers {r.http}; errors {len(r.errors)}; exit code {r.exit_code}")
     for line in r.errors[:10]:
         print(f"    {line}")

@@ -38,13 +38,18 @@ class GcPauses:
     clock: Callable[[], float] = time.perf_counter
     collections: dict[int, int] = field(default_factory=lambda: dict.fromkeys(GENERATIONS, 0))
     max_ms: dict[int, float] = field(default_factory=lambda: dict.fromkeys(GENERATIONS, 0.0))
+    # when (time.monotonic(), the daemon's clock) each generation's longest pause began: a
+    # soak tells from it whether a late servo cycle was a collection
+    max_at_s: dict[int, float] = field(default_factory=lambda: dict.fromkeys(GENERATIONS, 0.0))
     total_ms: float = 0.0
     frozen_objects: int = 0  # counted once at the freeze; get_freeze_count() is O(n)
     _started_s: float | None = field(default=None, init=False)
+    _started_at_s: float = field(default=0.0, init=False)
 
     def __call__(self, phase: str, info: dict[str, Any]) -> None:
         if phase == "start":
             self._started_s = self.clock()
+            self._started_at_s = time.monotonic()
             return
         if self._started_s is None:  # installed while a collection was running
             return
@@ -52,7 +57,9 @@ class GcPauses:
         self._started_s = None
         generation = int(info.get("generation", 2))
         self.collections[generation] = self.collections.get(generation, 0) + 1
-        self.max_ms[generation] = max(self.max_ms.get(generation, 0.0), pause_ms)
+        if pause_ms > self.max_ms.get(generation, 0.0):
+            self.max_ms[generation] = pause_ms
+            self.max_at_s[generation] = self._started_at_s
         self.total_ms += pause_ms
 
     def install(self) -> None:
@@ -69,5 +76,6 @@ class GcPauses:
         for generation in GENERATIONS:
             out[f"gc{generation}_collections"] = self.collections.get(generation, 0)
             out[f"gc{generation}_max_ms"] = round(self.max_ms.get(generation, 0.0), 3)
+            out[f"gc{generation}_max_at_s"] = round(self.max_at_s.get(generation, 0.0), 4)
         out["gc_total_ms"] = round(self.total_ms, 3)
         return out

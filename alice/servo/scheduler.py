@@ -68,6 +68,8 @@ class SchedulerStats:
     holds: int = 0
     max_lateness_s: float = 0.0
     max_lateness_cycle: int = 0  # which cycle (1 = the first) was the latest
+    max_lateness_at_s: float = 0.0  # its deadline (the scheduler's clock)
+    last_missed_at_s: float = 0.0  # the deadline of the newest cycle that missed windows
     recent_lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=3000))
     lateness_le: list[int] = field(default_factory=_zero_buckets)  # cycles ≤ each bucket bound
 
@@ -80,6 +82,9 @@ class SchedulerStats:
         if report.lateness_s > self.max_lateness_s:
             self.max_lateness_s = report.lateness_s
             self.max_lateness_cycle = self.cycles
+            self.max_lateness_at_s = report.deadline_s
+        if report.missed_windows:
+            self.last_missed_at_s = report.deadline_s
         self.recent_lateness_s.append(report.lateness_s)
         lateness_ms = report.lateness_s * 1e3
         for i in range(len(LATENESS_BUCKETS_MS) - 1, -1, -1):  # from the top: usually short
@@ -106,6 +111,8 @@ class SchedulerStats:
             "lateness_p99_ms": self.lateness_percentile_s(99) * 1e3,
             "lateness_max_ms": self.max_lateness_s * 1e3,
             "lateness_max_cycle": self.max_lateness_cycle,
+            "lateness_max_at_s": round(self.max_lateness_at_s, 4),
+            "missed_last_at_s": round(self.last_missed_at_s, 4),
         }
 
 

@@ -36,6 +36,9 @@ def test_every_collection_is_counted_by_generation(pauses: GcPauses) -> None:
         "gc0_max_ms",
         "gc1_max_ms",
         "gc2_max_ms",
+        "gc0_max_at_s",
+        "gc1_max_at_s",
+        "gc2_max_at_s",
         "gc_total_ms",
     }
 
@@ -62,6 +65,24 @@ def test_the_pause_is_measured_on_the_given_clock() -> None:
     watch("start", {"generation": 2})
     watch("stop", {"generation": 2})
     assert watch.max_ms[2] == pytest.approx(24.0)
+
+
+def test_the_longest_pause_of_each_generation_is_time_stamped() -> None:
+    import time
+
+    times = iter([1.000, 1.002, 2.000, 2.030, 3.000, 3.001])
+    watch = GcPauses(clock=lambda: next(times))
+    before_s = time.monotonic()
+    watch("start", {"generation": 0})
+    watch("stop", {"generation": 0})
+    watch("start", {"generation": 0})
+    longest_from_s = time.monotonic()
+    watch("stop", {"generation": 0})
+    watch("start", {"generation": 0})  # shorter: the stamp stays on the 30 ms pause
+    watch("stop", {"generation": 0})
+    assert watch.max_ms[0] == pytest.approx(30.0)
+    assert before_s <= watch.max_at_s[0] <= longest_from_s
+    assert watch.counters()["gc0_max_at_s"] == pytest.approx(watch.max_at_s[0], abs=1e-4)
 
 
 def test_freezing_moves_the_survivors_out_of_the_collectors_reach() -> None:

@@ -205,6 +205,18 @@ def test_stats_remember_which_cycle_was_the_latest() -> None:
     assert stats.snapshot()["lateness_max_ms"] == pytest.approx(9.0)
 
 
+def test_stats_remember_when_the_latest_and_the_newest_missed_cycles_were_due() -> None:
+    from alice.servo.scheduler import SchedulerStats
+
+    stats = SchedulerStats()
+    rows = [(0.02, 1.0, 0), (0.04, 31.0, 1), (0.10, 2.0, 0), (0.12, 25.0, 1), (0.14, 1.0, 0)]
+    for i, (deadline_s, late_ms, missed) in enumerate(rows, start=1):
+        stats.record(CycleReport(i, deadline_s, late_ms / 1e3, missed, True, (False,) * 5, None))
+    snap = stats.snapshot()
+    assert snap["lateness_max_at_s"] == pytest.approx(0.04)
+    assert snap["missed_last_at_s"] == pytest.approx(0.12)
+
+
 def test_lateness_histogram_is_cumulative_by_upper_bound() -> None:
     from alice.servo.scheduler import LATENESS_BUCKETS_MS, SchedulerStats
 
