@@ -1,9 +1,10 @@
 """The locate thread: newest frame in, one result per located frame posted to the loop.
 
-The capture stage offers each frame (``offer``, a C-level queue put: no lock held by the
-loop); the thread takes the newest frame waiting — older ones it skips, as the newest-frame
-mailbox did — locates it, and posts ``(frame, target, locate_ms)`` to the event loop with
-one ``call_soon_threadsafe``. Before, each frame cost the loop a task wake-up on the frame
+The camera's tap, on the camera's thread (or a capture task, for a camera without one),
+offers each frame (``offer``, a C-level queue put: no lock held); the thread takes the
+newest frame waiting — older ones it skips, as the newest-frame mailbox did — locates it,
+and posts ``(frame, target, locate_ms)`` to the event loop with one
+``call_soon_threadsafe``. Before, each frame cost the loop a task wake-up on the frame
 mailbox, an executor submit, a concurrent future and its completion callback; now it costs
 one callback. A locator fault is posted the same way and skips that frame only.
 """

@@ -31,8 +31,8 @@ def robot_metrics(p: RobotParts) -> list[Metric]:
         Metric("alice_frames_located_total", "frames located", counter, p.loop.frames_located),
         Metric(
             "alice_frames_dropped_total",
-            "camera frames never located (a newer frame replaced them before the capture stage"
-            " or the locate thread took them)",
+            "camera frames never located (a newer frame replaced them before the camera handed"
+            " them on or the locate thread took them)",
             counter,
             p.loop.frames_dropped_capture + p.loop.frames_dropped_locate,
         ),

@@ -76,8 +76,9 @@ class LoopState:
     hold_until_s: float = 0.0  # after "centre": let the servos get there before acting
     episodes_finished: int = 0
     frames_located: int = 0
-    # camera frames never located: seq gaps the capture stage saw (the camera replaced a frame
-    # before it was read) + frames the locate thread never took (replaced by a newer one)
+    # camera frames never located: seq gaps the camera's tap (or the capture task) saw (the
+    # camera replaced a frame before it was handed on) + frames the locate thread never took
+    # (replaced by a newer one)
     frames_dropped_capture: int = 0
     frames_dropped_locate: int = 0
     frame_to_command_ms: deque[float] = field(default_factory=lambda: deque(maxlen=3000))
