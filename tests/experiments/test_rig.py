@@ -125,8 +125,12 @@ def test_a_short_rig_run_agrees_with_the_daemons_own_telemetry(tmp_path) -> None
     assert result.record.window_rms_px.shape == (20,)
     assert np.isfinite(result.record.rms_px) and result.record.rms_px > 0.5
     # The same metric on the daemon's perceived offsets: the two views of one run agree
-    # (a scale, a sign or a clock wrong in the truth stream would not).
-    assert result.telemetry_rms_px == pytest.approx(result.record.rms_px, rel=0.25)
+    # (a scale, a sign or a clock wrong in the truth stream would not: a truth 2× too large
+    # or too small fails this, the decimation's scale is 4×). The perceived RMS is biased
+    # low and noisy in 20 s runs: 0.66–1.02 of the truth's in 14 runs on 2026-12-18, before
+    # and after the camera tap (the truth samples every 20 ms, the perceived offsets only at
+    # frames); a 25 % tolerance failed 3 of them.
+    assert result.telemetry_rms_px == pytest.approx(result.record.rms_px, rel=0.5)
     assert timing.steps_per_s > 5.0
     document = rig.write_rig(tmp_path / "out", [result], {}, "test", 1.0)
     written = json.loads((tmp_path / "out" / "results.json").read_text())
