@@ -76,7 +76,6 @@ from alice.vision.camera import TappableCamera
 
 log = logging.getLogger(__name__)
 
-_WAIT_S = 0.5  # how long a stage waits for input before looking around again
 _ERROR_PAUSE_S = 0.1
 _WARN_EVERY_S = 10.0
 
@@ -212,13 +211,15 @@ class TaskGraph:
         self.report: ShutdownReport | None = None  # set by the shutdown
         self._stop = stop if stop is not None else asyncio.Event()
         # The stage loops also end on this flag: on Python 3.11 ``asyncio.wait_for`` (inside
-        # ``Latest.wait_newer``) can swallow the task group's one cancellation when a value
+        # a camera's ``wait_frame``) can swallow the task group's one cancellation when a value
         # arrives at the same moment, and the loop would then run on for ever.
         self._running = True
         self._warned: dict[str, tuple[str, float]] = {}
         # its own thread: CPU shows per stage
         self._locate_worker = LocateWorker(self.target.locate, self._located, self._locate_fault)
-        self._tapped_seq = 0  # the last seq the camera's tap handed on (its thread only)
+        # the newest frame's seq handed to the locate thread (by one writer: the camera's tap
+        # on its thread, or the capture task); a gap past it is frames the camera replaced
+        self._handed_seq = 0
         self._pan_range = _step_range(settings.servo.limits.pan)
         self._tilt_range = _step_range(settings.servo.limits.tilt)
         self.server: UvicornApiServer | None = None  # isolation = "thread"
@@ -237,6 +238,7 @@ class TaskGraph:
         self.loop_state.frame_size_px = (w_px, h_px)
         self.bank.set_image_size(*self.target.processed_size(w_px, h_px))
         self.frames.put(first, first.t_s)
+        self._handed_seq = first.seq
         if not self.target.has_template:
             self.target.lock_on_frame(first, None)
         if self.settings.api.enabled:
@@ -366,28 +368,25 @@ class TaskGraph:
 
     # ------------------------------------------------------------------ stages
     def _camera_frame(self, frame: Frame) -> None:
-        """The camera's tap, on the camera's thread: count skipped seqs, hand the frame on."""
-        after = self._tapped_seq
+        """Hand a new camera frame to the locate thread, counting the seqs it skipped (frames
+        the camera replaced before they were handed on). The camera's tap, on its thread."""
+        after = self._handed_seq
         if after and frame.seq > after + 1:
             self.loop_state.frames_dropped_capture += frame.seq - after - 1
-        self._tapped_seq = frame.seq
+        self._handed_seq = frame.seq
         self._locate_worker.offer(frame)
 
     async def _capture(self) -> None:
         """For a camera without a tap: wait for each frame on the loop and hand it on."""
-        camera, newest = self.devices.camera, self.frames.peek()
-        after = 0 if newest is None else newest.value.seq
+        camera = self.devices.camera
         while self._running:
             try:
-                frame = await camera.wait_frame(after_seq=after, timeout_ms=1000)
+                frame = await camera.wait_frame(after_seq=self._handed_seq, timeout_ms=1000)
             except DeviceError as exc:
                 self._warn("camera", str(exc))
                 await asyncio.sleep(_ERROR_PAUSE_S)  # a closed camera raises at once
                 continue
-            if after and frame.seq > after + 1:  # the camera replaced frames not yet read
-                self.loop_state.frames_dropped_capture += frame.seq - after - 1
-            after = frame.seq
-            self._locate_worker.offer(frame)
+            self._camera_frame(frame)
 
     async def _locate(self) -> None:
         """Run the locate thread while the stages run (``LocateWorker``: the newest frame
@@ -397,7 +396,6 @@ class TaskGraph:
         worker.start(asyncio.get_running_loop())
         first = self.frames.peek()  # the start-up frame, put before the stages started
         if first is not None:
-            self._tapped_seq = first.value.seq
             worker.offer(first.value)
         tap = camera.tap if isinstance(camera, TappableCamera) else None
         if tap is not None:

@@ -191,15 +191,9 @@ class SimCamera:
     async def _wait_paced(
         self, after_seq: int, max_age_ms: float | None, timeout_ms: float | None
     ) -> Frame:
-        def fresh() -> Frame | None:
-            last = self._last
-            if last is None or last.seq <= after_seq:
-                return None
-            if max_age_ms is not None and (self._clock.now_s() - last.t_s) * 1e3 > max_age_ms:
-                return None
-            return last
-
-        frame = await self._arrivals.until(fresh, None if timeout_ms is None else timeout_ms / 1e3)
+        frame = await self._arrivals.frame_after(
+            lambda: self._last, after_seq, max_age_ms, timeout_ms, self._clock.now_s
+        )
         if frame is None:
             raise DeviceError(f"sim camera: no frame after #{after_seq} within {timeout_ms:g} ms")
         return frame

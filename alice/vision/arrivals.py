@@ -5,9 +5,9 @@ Two listeners, both optional:
 * a **tap** — one callable run on the camera's thread with each new frame. The daemon's
   tap hands the frame straight to the locate thread, so a frame reaches the locator
   without the event loop waking at all (issue 11: the loop's time is the servo cycle's);
-* **waiters** on the event loop (``until``) — the start-up frame, tests, the experiments.
-  The loop is woken (one ``call_soon_threadsafe``) only while somebody waits, so a tapped
-  camera costs the loop nothing per frame.
+* **waiters** on the event loop (``frame_after``, ``until``) — the start-up frame, tests,
+  the experiments. The loop is woken (one ``call_soon_threadsafe``) only while somebody
+  waits, so a tapped camera costs the loop nothing per frame.
 
 A tap that raises is logged once per distinct error and the camera goes on: a fault in
 one stage never stops the frames.
@@ -64,6 +64,28 @@ class FrameArrivals:
         if event is not None and loop is not None and not loop.is_closed():
             with contextlib.suppress(RuntimeError):  # the loop closed meanwhile
                 loop.call_soon_threadsafe(event.set)
+
+    async def frame_after(
+        self,
+        newest: Callable[[], Frame | None],
+        after_seq: int,
+        max_age_ms: float | None,
+        timeout_ms: float | None,
+        now_s: Callable[[], float],
+    ) -> Frame | None:
+        """On the event loop: the camera's ``newest()`` frame once its seq is past
+        ``after_seq`` and it is no older than ``max_age_ms`` (by ``now_s``); ``None`` after
+        ``timeout_ms``. What a camera's ``wait_frame`` waits for."""
+
+        def fresh() -> Frame | None:
+            frame = newest()
+            if frame is None or frame.seq <= after_seq:
+                return None
+            if max_age_ms is not None and (now_s() - frame.t_s) * 1e3 > max_age_ms:
+                return None
+            return frame
+
+        return await self.until(fresh, None if timeout_ms is None else timeout_ms / 1e3)
 
     async def until(self, ready: Callable[[], T | None], timeout_s: float | None) -> T | None:
         """On the event loop: ``ready()``'s first non-``None`` value, checked now and after

@@ -207,19 +207,16 @@ class OpenCvCamera:
     async def wait_frame(
         self, after_seq: int = 0, max_age_ms: float | None = None, timeout_ms: float | None = None
     ) -> Frame:
-        def fresh() -> Frame | None:
-            with self._lock:
-                frame = self._newest
-            if frame is None or frame.seq <= after_seq:
-                return None
-            if max_age_ms is not None and (time.monotonic() - frame.t_s) * 1000.0 > max_age_ms:
-                return None
-            return frame
-
-        frame = await self._arrivals.until(fresh, None if timeout_ms is None else timeout_ms / 1e3)
+        frame = await self._arrivals.frame_after(
+            self._newest_frame, after_seq, max_age_ms, timeout_ms, time.monotonic
+        )
         if frame is None:
             raise DeviceError(self._timeout_message(after_seq, max_age_ms, timeout_ms))
         return frame
+
+    def _newest_frame(self) -> Frame | None:
+        with self._lock:
+            return self._newest
 
     def tap(self, on_frame: FrameTap | None) -> None:
         """Call ``on_frame(frame)`` on the reader thread with each new frame (see

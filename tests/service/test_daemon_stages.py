@@ -14,7 +14,6 @@ import pytest
 
 from alice.devices import open_devices
 from alice.errors import DeviceError
-from alice.latest import Latest
 from alice.messages import Frame, Target
 from alice.service.coverage import ProcessCoveragePool
 from alice.service.daemon import TaskGraph
@@ -129,7 +128,7 @@ async def test_camera_frames_the_capture_stage_never_read_are_counted_dropped(
                 raise DeviceError("no more frames") from None
 
     graph.devices = dataclasses.replace(graph.devices, camera=GappyCamera())  # type: ignore[arg-type]
-    graph.frames = Latest(graph.clock)  # no start-up frame: the first read starts the count
+    graph._handed_seq = 0  # no start-up frame: the first read starts the count
     graph._running = True
     await asyncio.wait_for(graph._capture(), 10)
     assert graph.loop_state.frames_dropped_capture == 2 + 3  # 3, 4 and 7, 8, 9
@@ -140,8 +139,8 @@ async def test_camera_frames_the_capture_stage_never_read_are_counted_dropped(
 async def test_seq_gaps_seen_by_the_cameras_tap_are_counted_dropped(graph: TaskGraph) -> None:
     """The tap path (the camera's own thread hands frames on) counts gaps as capture does."""
     image = np.zeros((120, 160, 3), np.uint8)
-    graph._tapped_seq = 0  # no start-up frame: the first tapped frame starts the count
+    graph._handed_seq = 0  # no start-up frame: the first tapped frame starts the count
     for seq in (1, 2, 5, 6, 10):
         graph._camera_frame(Frame(image, seq, graph.clock.now_s()))
     assert graph.loop_state.frames_dropped_capture == 2 + 3
-    assert graph._tapped_seq == 10
+    assert graph._handed_seq == 10
