@@ -92,6 +92,13 @@ class SimTarget:
         return float(x), float(y)
 
 
+def _pic_clocks(pic: VirtualPic | None) -> Callable[[], dict[str, float]] | None:
+    """The virtual PIC's clock facts for the truth file's sidecar (None without one)."""
+    if pic is None:
+        return None
+    return lambda: {"pic_next_refresh_s": pic.snapshot().next_refresh_s}
+
+
 def servo_pose(positions_us: Callable[[], tuple[float, ...]], settings: AliceSettings) -> PoseFn:
     """The camera's pose (camera pixels, x right / y up) from the servo positions."""
     pan, tilt = settings.servo.limits.pan, settings.servo.limits.tilt
@@ -177,7 +184,12 @@ async def open_devices(
             sim_camera = await asyncio.to_thread(SimCamera, pose, drawn, settings.sim.camera, clock)
             if settings.sim.truth_file is not None:
                 truth = TruthRecorder(
-                    settings.sim.truth_file, target, pose, target.started_s, px_scale
+                    settings.sim.truth_file,
+                    target,
+                    pose,
+                    target.started_s,
+                    px_scale,
+                    clocks=_pic_clocks(pic),
                 )
                 truth.start()
                 stack.callback(truth.stop)

@@ -70,6 +70,7 @@ class SchedulerStats:
     max_lateness_cycle: int = 0  # which cycle (1 = the first) was the latest
     max_lateness_at_s: float = 0.0  # its deadline (the scheduler's clock)
     last_missed_at_s: float = 0.0  # the deadline of the newest cycle that missed windows
+    grid_origin_s: float = 0.0  # deadlines fall at grid_origin_s + k·period (the clock's time)
     recent_lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=3000))
     lateness_le: list[int] = field(default_factory=_zero_buckets)  # cycles ≤ each bucket bound
     lateness_sum_s: float = 0.0  # of every cycle: the histogram's _sum
@@ -115,6 +116,7 @@ class SchedulerStats:
             "lateness_max_cycle": self.max_lateness_cycle,
             "lateness_max_at_s": round(self.max_lateness_at_s, 4),
             "missed_last_at_s": round(self.last_missed_at_s, 4),
+            "grid_origin_s": round(self.grid_origin_s, 6),
         }
 
 
@@ -218,6 +220,7 @@ class ServoScheduler:
         """Cycle forever on absolute deadlines ``t0 + k·period``; a late wake-up that slept
         through whole windows counts them as missed and skips to the next future one."""
         t0_s = self._clock.now_s()
+        self.stats.grid_origin_s = t0_s
         k = 1
         while True:
             deadline_s = t0_s + k * self.period_s

@@ -11,6 +11,9 @@ physical servo positions), and appends one CSV line per sample::
 ``ex_px, ey_px`` the true offset target − camera in processed pixels (x right, y up);
 the other four are full-resolution scene pixels. Lines are flushed about once a second and
 at ``stop()``. The daemon never reads it: ``alice experiment rig`` does, afterwards.
+Beside it, ``<name>.clocks.json`` holds the first frame's and first sample's times and what
+``clocks()`` said then and at ``stop()`` (the virtual PIC's next refresh: the rig's PIC
+refresh phase).
 
 ``NoisyTarget`` — Table I's Noise column (SPEC §6) for the rendered camera: each frame,
 with probability p, the target is *drawn* displaced by ``round(A·u)`` processed pixels per
@@ -21,15 +24,17 @@ the truth stays the noise-free trajectory. The first frame (the lock-on) is neve
 from __future__ import annotations
 
 import contextlib
+import json
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TextIO
 
 import numpy as np
 
 PoseFn = Callable[[], tuple[float, float]]
+ClocksFn = Callable[[], Mapping[str, float]]
 TRUTH_PERIOD_S = 0.020
 TRUTH_HEADER = "t_s,ex_px,ey_px,target_x_px,target_y_px,pan_px,tilt_px"
 _FLUSH_EVERY = 50
@@ -80,8 +85,12 @@ class TruthRecorder:
         full_px_per_px: float,
         *,
         period_s: float = TRUTH_PERIOD_S,
+        clocks: ClocksFn | None = None,
     ) -> None:
         self.path = path
+        self.clocks_path = path.with_name(path.stem + ".clocks.json")
+        self._clocks = clocks
+        self._clock_facts: dict[str, object] = {}
         self._target, self._pose, self._started = target, pose, started
         self._scale = full_px_per_px
         self._period_s = period_s
@@ -104,6 +113,16 @@ class TruthRecorder:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
+        if self._clock_facts:
+            self._note_clocks("end")
+
+    def _note_clocks(self, when: str) -> None:
+        """Write what ``clocks()`` says now under ``when`` (the file is rewritten whole)."""
+        if self._clocks is not None:
+            with contextlib.suppress(Exception):  # a sim-only extra: never stop the truth
+                self._clock_facts[when] = dict(self._clocks())
+        with contextlib.suppress(OSError):
+            self.clocks_path.write_text(json.dumps(self._clock_facts), encoding="utf-8")
 
     def _sample(self, fh: TextIO, t_s: float) -> None:
         tx, ty = self._target()
@@ -132,7 +151,12 @@ class TruthRecorder:
                 if behind:
                     self.late += behind
                     k += behind
-                self._sample(fh, time.monotonic())
+                t_s = time.monotonic()
+                self._sample(fh, t_s)
+                if "first_frame_s" not in self._clock_facts:
+                    self._clock_facts["first_frame_s"] = t0_s  # the target's first appearance
+                    self._clock_facts["first_sample_s"] = t_s
+                    self._note_clocks("start")
                 k += 1
         finally:
             with contextlib.suppress(OSError, ValueError):

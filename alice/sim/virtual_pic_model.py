@@ -91,6 +91,7 @@ class PicSnapshot:
     frames_applied: int
     resets: int
     limits: tuple[tuple[int, int, int, int], ...]  # (min, max, park, max_slew) µs per channel
+    next_refresh_s: float = 0.0  # when the next 20 ms refresh falls (the PIC's clock)
 
 
 class PicModel:
@@ -314,4 +315,5 @@ class PicModel:
                 (ch.min_pulse_us, ch.max_pulse_us, ch.park_pulse_us, ch.max_slew_us)
                 for ch in self.channels
             ),
+            next_refresh_s=self.next_refresh_us / 1e6,
         )

@@ -68,6 +68,27 @@ def test_missed_windows_during_the_run_flag_it_and_start_up_ones_do_not() -> Non
     assert "2 servo windows missed" in missed.flags[0]
 
 
+def _grid_health(origin_s: float | None) -> HealthRecord:
+    counters = {"missed_windows": 0} | ({} if origin_s is None else {"grid_origin_s": origin_s})
+    return HealthRecord(
+        t_s=1.0, ok=True, components={"servo": ComponentStatus(ok=True, counters=counters)}
+    )
+
+
+def test_run_phases_place_the_first_frame_and_the_pic_refresh_in_the_servo_cycle() -> None:
+    clocks = {
+        "first_frame_s": 100.047,  # 2 cycles + 7 ms after the grid's origin
+        "start": {"pic_next_refresh_s": 99.9853},  # 14.7 ms into the cycle before it
+        "end": {"pic_next_refresh_s": 160.0031},
+    }
+    phases = score.run_phases(clocks, [_grid_health(90.003), _grid_health(100.0)])
+    assert phases.frame_ms == pytest.approx(7.0, abs=1e-6)  # the newest grid counts
+    assert phases.pic_ms == pytest.approx(5.3, abs=1e-6)
+    assert phases.pic_end_ms == pytest.approx(3.1, abs=1e-6)
+    assert score.run_phases(clocks, [_grid_health(None)]) == score.Phases()
+    assert score.run_phases({}, [_grid_health(100.0)]) == score.Phases()
+
+
 def test_one_knob_at_a_time_varies_each_knob_around_the_base() -> None:
     base = plan.Knobs()
     knobs = plan.one_at_a_time(base, {"fps": [15, 30], "delay_frames": [2]})
@@ -147,6 +168,11 @@ def test_a_short_rig_run_agrees_with_the_daemons_own_telemetry(tmp_path) -> None
     assert truth.shape[0] == timing.truth_samples
     lines = (saved / "telemetry.jsonl").read_text().splitlines()
     assert sum('/state"' in line for line in lines) == timing.state_records
+    # The run's clock phases (issue 22): the truth's sidecar and the servo grid were read.
+    assert timing.frame_phase_ms is not None and 0.0 <= timing.frame_phase_ms < 20.0
+    assert timing.pic_phase_ms is not None and 0.0 <= timing.pic_phase_ms < 20.0
+    assert json.loads((saved / "truth.clocks.json").read_text())["first_frame_s"] > 0
+    assert written["runs"][0]["timing"]["pic_phase_ms"] == pytest.approx(timing.pic_phase_ms)
 
 
 def test_the_rig_command_rejects_an_unknown_knob_before_running_anything(tmp_path) -> None:

@@ -63,12 +63,17 @@ def _fmt_px(value: float | None) -> str:
     return "—" if value is None or not math.isfinite(value) else f"{value:.2f}"
 
 
+def _fmt_ms(value: float | None) -> str:
+    return "—" if value is None else f"{value:.1f}"
+
+
 def timing_markdown(results: Sequence[RigResult]) -> str:
     """One line per run: its error, the telemetry cross-check and the timing health."""
     lines = [
         "| algorithm | column | seed | rms px (truth) | rms px (telemetry) | steps/s "
-        "| frame→servo p50 / p99 ms | missed windows / cycles | truth late | lost | flags |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| frame→servo p50 / p99 ms | frame / PIC phase ms | missed windows / cycles "
+        "| truth late | lost | flags |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in results:
         t = r.timing
@@ -76,7 +81,9 @@ def timing_markdown(results: Sequence[RigResult]) -> str:
             f"| {r.record.algorithm} | {r.record.column} | {r.record.seed} "
             f"| {_fmt_px(r.record.rms_px)} | {_fmt_px(r.telemetry_rms_px)} "
             f"| {t.steps_per_s:.1f} | {_fmt_px(t.frame_to_servo_ms_p50)} / "
-            f"{_fmt_px(t.frame_to_servo_ms_p99)} | {t.missed_windows} / {t.servo_cycles} "
+            f"{_fmt_px(t.frame_to_servo_ms_p99)} "
+            f"| {_fmt_ms(t.frame_phase_ms)} / {_fmt_ms(t.pic_phase_ms)} "
+            f"| {t.missed_windows} / {t.servo_cycles} "
             f"| {t.truth_late} | {t.lost_fraction:.1%} | {'; '.join(r.flags) or 'clean'} |"
         )
     return "\n".join(lines)

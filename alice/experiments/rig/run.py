@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from alice.experiments.rig.plan import RigError, RigSpec, fmt_number
 from alice.experiments.rig.score import RigResult, late_truth_samples, read_truth, summarise
@@ -103,6 +103,7 @@ def run_one(
         wall_s=time.monotonic() - start_s,
         exit_code=exit_code,
         truth_late=late_truth_samples(truth),
+        clocks=_read_clocks(run_dir / "truth.clocks.json"),
     )
     if save_dir is not None:
         _save_run(spec, run_dir, tap, save_dir)
@@ -158,9 +159,20 @@ def _save_run(spec: RigSpec, run_dir: Path, tap: TelemetryTap, save_dir: Path) -
     target = save_dir / name.replace("@", "_").replace(",", "_")
     target.mkdir(parents=True, exist_ok=True)
     shutil.copy2(run_dir / "truth.csv", target / "truth.csv")
+    with contextlib.suppress(OSError):
+        shutil.copy2(run_dir / "truth.clocks.json", target / "truth.clocks.json")
     with (target / "telemetry.jsonl").open("w", encoding="utf-8") as fh:
         for key, payload in tap.messages:
             fh.write(json.dumps({"key": key, "payload": json.loads(payload)}) + "\n")
+
+
+def _read_clocks(path: Path) -> dict[str, Any]:
+    """The truth's clock sidecar (alice/sim/truth.py); {} when absent or unreadable."""
+    with contextlib.suppress(OSError, ValueError):
+        facts = json.loads(path.read_text(encoding="utf-8"))
+        if isinstance(facts, dict):
+            return facts
+    return {}
 
 
 def _ready(log: Path) -> bool:

@@ -5,7 +5,7 @@ means."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +42,48 @@ class RigTiming:
     state_records: int
     wall_s: float
     exit_code: int | None
+    # The run's clock phases, ms into the daemon's 20 ms servo cycle (None when unknown):
+    # the first frame (the frames' grid; later frames follow at 1/fps), and the virtual
+    # PIC's refresh at the start and at the end of the run (a PIC reset moves it).
+    frame_phase_ms: float | None = None
+    pic_phase_ms: float | None = None
+    pic_phase_end_ms: float | None = None
+
+
+@dataclass(frozen=True)
+class Phases:
+    """Where the frames and the PIC's refreshes fall in the servo cycle (ms, [0, 20))."""
+
+    frame_ms: float | None = None
+    pic_ms: float | None = None
+    pic_end_ms: float | None = None
+
+
+def phase_ms(t_s: float, origin_s: float, period_s: float = TRUTH_PERIOD_S) -> float:
+    """``t_s`` as ms into the cycle of period ``period_s`` whose cycles start at ``origin_s``."""
+    return ((t_s - origin_s) % period_s) * 1e3
+
+
+def run_phases(clocks: Mapping[str, Any], healths: Sequence[HealthRecord]) -> Phases:
+    """The run's phases from the truth's clock sidecar and the servo grid in the health
+    stream (``grid_origin_s``); each None when its input is missing."""
+    grid = [
+        float(h.components["servo"].counters["grid_origin_s"])
+        for h in healths
+        if "servo" in h.components and h.components["servo"].counters.get("grid_origin_s")
+    ]
+    if not grid:
+        return Phases()
+    origin_s = grid[-1]
+
+    def at(value: Any) -> float | None:
+        return phase_ms(float(value), origin_s) if isinstance(value, int | float) else None
+
+    return Phases(
+        frame_ms=at(clocks.get("first_frame_s")),
+        pic_ms=at(clocks.get("start", {}).get("pic_next_refresh_s")),
+        pic_end_ms=at(clocks.get("end", {}).get("pic_next_refresh_s")),
+    )
 
 
 @dataclass
@@ -239,6 +281,7 @@ def summarise(
     wall_s: float = 0.0,
     exit_code: int | None = None,
     truth_late: int = 0,
+    clocks: Mapping[str, Any] | None = None,
 ) -> RigResult:
     """A run's record, cross-check and timing health from what it wrote (pure)."""
     if truth.shape[0] == 0:
@@ -246,6 +289,7 @@ def summarise(
     run = _Run(float(truth[0, 0]), spec.run_s)
     perceived = _perceived(states, run)
     windows = _servo_windows(healths, run.t0_s)
+    phases = run_phases(clocks or {}, healths)
     timing = RigTiming(
         missed_windows=windows.missed_in_run,
         servo_cycles=windows.cycles,
@@ -261,6 +305,9 @@ def summarise(
         state_records=len(states),
         wall_s=wall_s,
         exit_code=exit_code,
+        frame_phase_ms=phases.frame_ms,
+        pic_phase_ms=phases.pic_ms,
+        pic_phase_end_ms=phases.pic_end_ms,
     )
     record = _record(spec, truth, run, episodes)
     return RigResult(spec, record, perceived.rms_px, timing, _flags(timing, truth, run))
