@@ -402,12 +402,18 @@ def run_rig(args: argparse.Namespace) -> int:
     console = Console()
     start_s = time.perf_counter()
     done: list[RigResult] = []
+    recorder = Recorder(command=["alice", "experiment", *sys.argv[2:]])
+
+    def _prov() -> dict[str, Any]:
+        return recorder.result().as_dict()
 
     def on_result(result: RigResult) -> None:
         done.append(result)
         order = {id(s): i for i, s in enumerate(specs)}
         done.sort(key=lambda r: order.get(id(r.spec), 0))
-        write_rig(args.out, done, config, command, time.perf_counter() - start_s)
+        write_rig(
+            args.out, done, config, command, time.perf_counter() - start_s, provenance=[_prov()]
+        )
         flag = f" [red]FLAGGED: {'; '.join(result.flags)}[/]" if result.flagged else ""
         console.print(
             f"[{len(done)}/{len(specs)}] {result.record.algorithm} {result.record.column} "
@@ -420,11 +426,13 @@ def run_rig(args: argparse.Namespace) -> int:
     console.print(
         f"rig: {len(specs)} runs, {total_s / 60:.1f} min of real time at --jobs {args.jobs}"
     )
-    results = run_all(specs, jobs=args.jobs, on_result=on_result, save_dir=args.save_runs)
+    with recorder:
+        results = run_all(specs, jobs=args.jobs, on_result=on_result, save_dir=args.save_runs)
     wall_s = time.perf_counter() - start_s
     if results:
-        path = write_rig(args.out, results, config, command, wall_s)
-        print_table([r.record for r in results], console, "rig — RMS px (mean ± sd)")
+        path = write_rig(args.out, results, config, command, wall_s, provenance=[_prov()])
+        title = "rig — RMS px (mean ± sd)" + dirty_mark(recorder.result())
+        print_table([r.record for r in results], console, title)
         console.print(f"{len(results)}/{len(specs)} runs in {wall_s / 60:.1f} min; wrote {path}")
     return 0 if len(results) == len(specs) else 1
 

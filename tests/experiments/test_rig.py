@@ -7,12 +7,14 @@ daemon's own telemetry (its Zenoh state stream of perceived offsets) of that run
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
-from alice.experiments.rig import plan, plot, report, run, score
+from alice.experiments import provenance
+from alice.experiments.rig import merge, plan, plot, report, run, score
 from alice.learning.params import Algorithm
 from alice.sim.sim_camera import SimCamera, SimCameraSettings
 from alice.sim.tracking_error import windowed_rms
@@ -203,6 +205,35 @@ def test_results_written_load_back_and_plot(tmp_path) -> None:
     assert [r.flagged for r in loaded] == [False, True]
     assert loaded[1].spec.knobs == plan.Knobs(fps=15.0)
     assert plot.plot_sweep(loaded, tmp_path / "sweep.png").stat().st_size > 1000
+
+
+def test_rig_results_carry_their_provenance_and_a_merge_keeps_each(tmp_path) -> None:
+    truth = np.zeros((300, 7))
+    truth[:, 0] = 0.02 * np.arange(300)
+    spec = plan.RigSpec(Algorithm.CLASSICAL, "noise", 0, duration_s=6.0)
+    result = score.summarise(spec, truth, states=[], healths=[_health(0.0, 0)], episodes=[])
+    recorder = provenance.Recorder(command=["alice", "experiment", "rig"])
+    with recorder:
+        pass
+    made = recorder.result()  # this checkout's commit; clean or dirty as the test finds it
+    dirty = dataclasses.replace(made, dirty=True, changed_files=["alice/x.py"])
+    clean = dataclasses.replace(made, dirty=False, changed_files=[])
+    report.write_rig(
+        tmp_path / "a", [result], {"seeds": [0]}, "a", 1.0, provenance=[dirty.as_dict()]
+    )
+    written = json.loads((tmp_path / "a" / "results.json").read_text())
+    assert written["provenance"][0]["commit"] == made.commit
+    text = (tmp_path / "a" / "report.md").read_text()
+    assert "Provenance: commit" in text and "## Clean runs only — DIRTY TREE" in text
+    spec1 = dataclasses.replace(spec, seed=1)
+    result1 = score.summarise(spec1, truth, states=[], healths=[_health(0.0, 0)], episodes=[])
+    report.write_rig(
+        tmp_path / "b", [result1], {"seeds": [1]}, "b", 1.0, provenance=[clean.as_dict()]
+    )
+    merge.merge(tmp_path / "m", [tmp_path / "a" / "results.json", tmp_path / "b" / "results.json"])
+    merged = json.loads((tmp_path / "m" / "results.json").read_text())
+    assert [p["dirty"] for p in merged["provenance"]] == [True, False]
+    assert "DIRTY TREE" in (tmp_path / "m" / "report.md").read_text()
 
 
 def test_claims_are_checked_on_the_comparisons_whose_cells_ran() -> None:

@@ -25,7 +25,8 @@ def merge(out: Path, inputs: Sequence[Path]) -> Path:
     command = " ; ".join(d["command"] for d in documents)
     wall_s = sum(d["wall_s"] for d in documents)
     results.sort(key=_run_order)
-    return write_rig(out, results, config, command, wall_s)
+    provenance = [p for d in documents for p in d.get("provenance", [])]
+    return write_rig(out, results, config, command, wall_s, provenance=provenance)
 
 
 def _run_order(result: RigResult) -> tuple[str, int, int]:

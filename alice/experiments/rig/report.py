@@ -13,6 +13,7 @@ import numpy as np
 
 from alice.experiments.claims import CLAIMS, Claim, ClaimResult, check_claim
 from alice.experiments.engine import RunRecord
+from alice.experiments.provenance import from_dict
 from alice.experiments.report import (
     cell_rows,
     cells_of,
@@ -100,9 +101,12 @@ def write_rig(
     config: Mapping[str, Any],
     command: str,
     wall_s: float,
+    *,
+    provenance: Sequence[Mapping[str, Any]] = (),
 ) -> Path:
     """results.json (Table I format: runs, cells, claims; plus each run's timing and flags,
-    and the cells of the clean runs alone) and report.md."""
+    and the cells of the clean runs alone) and report.md. ``provenance``: one block per
+    invocation that made the runs (``alice.experiments.provenance``; several after a merge)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     records = [r.record for r in results]
     clean = [r.record for r in results if not r.flagged]
@@ -120,10 +124,13 @@ def write_rig(
         "claims": claim_rows(claims_all),
         "claims_clean": claim_rows(claims_clean),
         "flagged_runs": n_flagged,
+        "provenance": [dict(p) for p in provenance],
     }
     (out_dir / "results.json").write_text(json.dumps(document, indent=1) + "\n", encoding="utf-8")
     parts = _report_head(command, wall_s, len(results), n_flagged)
-    parts += _tables(records, clean)
+    parts += [from_dict(dict(p)).header + "  " for p in provenance] + ([""] if provenance else [])
+    dirty = " — DIRTY TREE" if any(p.get("dirty") is not False for p in provenance) else ""
+    parts += _tables(records, clean, dirty if provenance else " — provenance unknown")
     if claims_all:
         parts += ["## Claims check (Table I columns, all runs)", "", claims_markdown(claims_all)]
         parts += [""]
@@ -150,13 +157,13 @@ def _report_head(command: str, wall_s: float, n_runs: int, n_flagged: int) -> li
     ]
 
 
-def _tables(records: Sequence[RunRecord], clean: Sequence[RunRecord]) -> list[str]:
+def _tables(records: Sequence[RunRecord], clean: Sequence[RunRecord], mark: str) -> list[str]:
     return [
-        "## All runs (mean ± sd over seeds; flagged runs included, see the timing table)",
+        f"## All runs (mean ± sd over seeds; flagged runs included, see the timing table){mark}",
         "",
         table_markdown(records) if records else "(none)",
         "",
-        "## Clean runs only",
+        f"## Clean runs only{mark}",
         "",
         table_markdown(clean) if clean else "(no run was clean)",
         "",
