@@ -136,6 +136,13 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     rig.add_argument(
         "--save-runs", type=Path, help="also keep each run's truth.csv and telemetry here"
     )
+    rig.add_argument(
+        "--rerun-flagged",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run a flagged run again, up to N times, until one is clean (all are reported)",
+    )
     bd = sub.add_parser(
         "bound", help="the fixed-policy bound: the best nine-cell policy per column"
     )
@@ -410,7 +417,7 @@ def run_rig(args: argparse.Namespace) -> int:
     def on_result(result: RigResult) -> None:
         done.append(result)
         order = {id(s): i for i, s in enumerate(specs)}
-        done.sort(key=lambda r: order.get(id(r.spec), 0))
+        done.sort(key=lambda r: order.get(id(r.spec), 0))  # stable: reruns after their first
         write_rig(
             args.out, done, config, command, time.perf_counter() - start_s, provenance=[_prov()]
         )
@@ -427,14 +434,27 @@ def run_rig(args: argparse.Namespace) -> int:
         f"rig: {len(specs)} runs, {total_s / 60:.1f} min of real time at --jobs {args.jobs}"
     )
     with recorder:
-        results = run_all(specs, jobs=args.jobs, on_result=on_result, save_dir=args.save_runs)
+        results = run_all(
+            specs,
+            jobs=args.jobs,
+            on_result=on_result,
+            save_dir=args.save_runs,
+            rerun_flagged=args.rerun_flagged,
+        )
     wall_s = time.perf_counter() - start_s
     if results:
         path = write_rig(args.out, results, config, command, wall_s, provenance=[_prov()])
-        title = "rig — RMS px (mean ± sd)" + dirty_mark(recorder.result())
-        print_table([r.record for r in results], console, title)
-        console.print(f"{len(results)}/{len(specs)} runs in {wall_s / 60:.1f} min; wrote {path}")
-    return 0 if len(results) == len(specs) else 1
+        title = "rig, clean runs — RMS px (mean ± sd)" + dirty_mark(recorder.result())
+        print_table([r.record for r in results if not r.flagged], console, title)
+        console.print(
+            f"{len(results)} runs of {len(specs)} specs in {wall_s / 60:.1f} min; wrote {path}"
+        )
+    ran = {id(r.spec) for r in results}
+    clean = {id(r.spec) for r in results if not r.flagged}
+    # Success: every spec ran, and clean too when reruns were asked for.
+    return (
+        0 if len(ran) == len(specs) and (args.rerun_flagged == 0 or len(clean) == len(specs)) else 1
+    )
 
 
 def run_bound(args: argparse.Namespace) -> int:

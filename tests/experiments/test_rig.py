@@ -248,3 +248,26 @@ def test_claims_are_checked_on_the_comparisons_whose_cells_ran() -> None:
     assert worst.verdict == "does not hold"  # Q-learning is above classical here
     assert claims["noise-ac-best"].verdict == "holds"
     assert "5min-rfq-best" not in claims
+
+
+def test_a_flagged_run_is_run_again_until_clean_and_every_attempt_is_kept(
+    tmp_path, monkeypatch
+) -> None:
+    truth = np.zeros((300, 7))
+    truth[:, 0] = 0.02 * np.arange(300)
+    missed = iter([5, 9, 0])  # two flagged attempts, then a clean one
+    nonlocal_missed = [missed]
+    saved: list[object] = []
+
+    def fake_run_one(spec, work_dir, save_dir=None):  # the daemon's run: its outcome only
+        saved.append(save_dir)
+        healths = [_health(0.0, 0), _health(5.9, next(nonlocal_missed[0]))]
+        return score.summarise(spec, truth, states=[], healths=healths, episodes=[])
+
+    monkeypatch.setattr(run, "run_one", fake_run_one)
+    spec = plan.RigSpec(Algorithm.CLASSICAL, "noise", 0, duration_s=6.0)
+    results = run.run_all([spec], save_dir=tmp_path, rerun_flagged=3)
+    assert [r.flagged for r in results] == [True, True, False]
+    assert saved == [tmp_path, tmp_path / "rerun1", tmp_path / "rerun2"]
+    nonlocal_missed[0] = iter([5, 0])
+    assert [r.flagged for r in run.run_all([spec], rerun_flagged=0)] == [True]  # no rerun

@@ -222,15 +222,21 @@ def run_all(
     on_result: Callable[[RigResult], None] | None = None,
     work_dir: Path | None = None,
     save_dir: Path | None = None,
+    *,
+    rerun_flagged: int = 0,
 ) -> list[RigResult]:
     """Every spec, ``jobs`` daemons side by side; results in spec order (failed runs are
-    reported through ``on_result``'s absence and logged, not raised)."""
-    results: list[RigResult | None] = [None] * len(specs)
+    reported through ``on_result``'s absence and logged, not raised). A flagged run is run
+    again, up to ``rerun_flagged`` more times, until one is clean: every attempt is in the
+    results (the flagged ones for the sensitivity table), the reruns saved under
+    ``save_dir/rerun<N>``."""
+    results: list[list[RigResult]] = [[] for _ in specs]
     lock = threading.Lock()
 
-    def one(i: int) -> None:
+    def attempt(i: int, n: int) -> RigResult | None:
+        where = save_dir if save_dir is None or n == 0 else save_dir / f"rerun{n}"
         try:
-            result = run_one(specs[i], work_dir, save_dir=save_dir)
+            return run_one(specs[i], work_dir, save_dir=where)
         except RigError as exc:
             print(
                 f"rig: {specs[i].algorithm.canonical} {specs[i].label} seed {specs[i].seed}:"
@@ -238,12 +244,20 @@ def run_all(
                 file=sys.stderr,
                 flush=True,
             )
-            return
-        results[i] = result
-        if on_result is not None:
-            with lock:
-                on_result(result)
+            return None
+
+    def one(i: int) -> None:
+        for n in range(1 + max(0, rerun_flagged)):
+            result = attempt(i, n)
+            if result is None:
+                return
+            results[i].append(result)
+            if on_result is not None:
+                with lock:
+                    on_result(result)
+            if not result.flagged:
+                return
 
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         list(pool.map(one, range(len(specs))))
-    return [r for r in results if r is not None]
+    return [r for attempts in results for r in attempts]
