@@ -224,7 +224,10 @@ def test_rig_results_carry_their_provenance_and_a_merge_keeps_each(tmp_path) -> 
     written = json.loads((tmp_path / "a" / "results.json").read_text())
     assert written["provenance"][0]["commit"] == made.commit
     text = (tmp_path / "a" / "report.md").read_text()
-    assert "Provenance: commit" in text and "## Clean runs only — DIRTY TREE" in text
+    assert (
+        "Provenance: commit" in text
+        and "## Clean runs (the results: mean ± sd over seeds) — DIRTY TREE" in text
+    )
     spec1 = dataclasses.replace(spec, seed=1)
     result1 = score.summarise(spec1, truth, states=[], healths=[_health(0.0, 0)], episodes=[])
     report.write_rig(

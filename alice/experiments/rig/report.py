@@ -21,6 +21,14 @@ from alice.experiments.report import (
     claims_markdown,
     table_markdown,
 )
+from alice.experiments.rig.contrast import (
+    contrast_rows,
+    contrasts_markdown,
+    mixture_rows,
+    mixtures,
+    mixtures_markdown,
+    paired_contrasts,
+)
 from alice.experiments.rig.plan import Knobs, RigSpec
 from alice.experiments.rig.score import FloatArray, RigResult, RigTiming
 from alice.experiments.table1 import COLUMNS
@@ -114,28 +122,45 @@ def write_rig(
     claims_all = _claims_of([r.record for r in table1])
     claims_clean = _claims_of([r.record for r in table1 if not r.flagged])
     n_flagged = sum(r.flagged for r in results)
+    summaries = [r.summary() for r in results]
+    found, modes = paired_contrasts(summaries), mixtures(summaries)
     document = {
         "config": dict(config),
         "command": command,
         "wall_s": wall_s,
-        "runs": [r.summary() for r in results],
+        "runs": summaries,
         "cells": cell_rows(records) if records else [],
         "cells_clean": cell_rows(clean) if clean else [],
         "claims": claim_rows(claims_all),
         "claims_clean": claim_rows(claims_clean),
         "flagged_runs": n_flagged,
+        "contrasts_clean": contrast_rows(found),
+        "mixtures_clean": mixture_rows(modes),
         "provenance": [dict(p) for p in provenance],
     }
     (out_dir / "results.json").write_text(json.dumps(document, indent=1) + "\n", encoding="utf-8")
     parts = _report_head(command, wall_s, len(results), n_flagged)
     parts += [from_dict(dict(p)).header + "  " for p in provenance] + ([""] if provenance else [])
     dirty = " — DIRTY TREE" if any(p.get("dirty") is not False for p in provenance) else ""
-    parts += _tables(records, clean, dirty if provenance else " — provenance unknown")
-    if claims_all:
-        parts += ["## Claims check (Table I columns, all runs)", "", claims_markdown(claims_all)]
-        parts += [""]
+    mark = dirty if provenance else " — provenance unknown"
+    parts += [f"## Clean runs (the results: mean ± sd over seeds){mark}", ""]
+    parts += [table_markdown(clean) if clean else "(no run was clean)", ""]
+    if found:
+        parts += ["## Paired contrasts (clean runs, paired by seed)", ""]
+        parts += [contrasts_markdown(found), ""]
+    if modes:
+        parts += ["## Q-learning and sarsa as mixtures (clean runs)", ""]
+        parts += [mixtures_markdown(modes), ""]
     if claims_clean:
         parts += ["## Claims check (clean runs only)", "", claims_markdown(claims_clean), ""]
+    parts += [
+        f"## Sensitivity: every run, flagged ones included ({n_flagged} flagged){mark}",
+        "",
+        table_markdown(records) if records else "(none)",
+        "",
+    ]
+    if claims_all:
+        parts += ["### Claims check, every run", "", claims_markdown(claims_all), ""]
     parts += ["## Every run's timing health", "", timing_markdown(results), ""]
     path = out_dir / "report.md"
     path.write_text("\n".join(parts) + "\n", encoding="utf-8")
@@ -153,19 +178,6 @@ def _report_head(command: str, wall_s: float, n_runs: int, n_flagged: int) -> li
         "Metric: mean of 1 s window RMS of q = (ex² + ey²)/2 on the TRUE offset sampled every "
         "20 ms by the sim devices (alice/sim/truth.py), px. Telemetry column: the same metric on "
         "the daemon's own perceived offsets (its Zenoh state stream).",
-        "",
-    ]
-
-
-def _tables(records: Sequence[RunRecord], clean: Sequence[RunRecord], mark: str) -> list[str]:
-    return [
-        f"## All runs (mean ± sd over seeds; flagged runs included, see the timing table){mark}",
-        "",
-        table_markdown(records) if records else "(none)",
-        "",
-        f"## Clean runs only{mark}",
-        "",
-        table_markdown(clean) if clean else "(no run was clean)",
         "",
     ]
 
