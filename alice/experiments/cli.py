@@ -371,6 +371,7 @@ def run_rig(args: argparse.Namespace) -> int:
     from alice.experiments.rig.report import write_rig
     from alice.experiments.rig.run import run_all
     from alice.experiments.rig.score import WINDOW_S, RigResult
+    from alice.sim.truth import TRUTH_PERIOD_S
 
     algorithms = [
         parse_algorithm(a) for a in _subset(args.algorithms, ALGORITHM_NAMES, "algorithms")
@@ -404,7 +405,7 @@ def run_rig(args: argparse.Namespace) -> int:
         "knobs": [k.label(base) or "base" for k in knobs],
         "duration_s": args.duration,
         "jobs": args.jobs,
-        "timing": {"truth_period_s": 0.020, "window_s": WINDOW_S},
+        "timing": {"truth_period_s": TRUTH_PERIOD_S, "window_s": WINDOW_S},
     }
     console = Console()
     start_s = time.perf_counter()

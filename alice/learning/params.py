@@ -116,10 +116,12 @@ class LearningParams(BaseModel):
     # predictive (not the paper's; alice.learning.predictive): the target's steps are
     # predicted and the command aims where the target will be while the command acts
     predict_lead_ms: float = Field(
-        default=25.0,
+        default=10.0,
         ge=0.0,
         le=1000.0,
-        description="capture → the servo acting on the command (latency + PIC refresh + slew)",
+        description="from capture to the start of the span a command is aimed at; 10 ms is"
+        " the best of 0-45 ms in the latency-matched model averaged over the PIC's refresh"
+        " phase (docs/EXPERIMENTS.md)",
     )
     predict_hold_ms: float = Field(
         default=33.0, ge=0.0, le=1000.0, description="how long one command acts (frame period)"

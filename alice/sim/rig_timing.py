@@ -16,8 +16,13 @@ px = servo steps):
   (6000 µs/s over 20 ms = 28.8 steps) and holds until the next;
 - with ``wait_for_servos`` a frame is only acted on once the servo has reached the last
   setpoint (within half a step); frames in between are skipped;
-- the truth is sampled every 20 ms, ``truth_phase_ms`` into the cycle, as the rig's
-  ``TruthRecorder`` does, and scored with Table I's metric (1 s windows of 50 samples).
+- the truth is sampled every ``truth_period_ms`` (4 ms: five phases of each 20 ms cycle),
+  from ``truth_phase_ms``, as the rig's ``TruthRecorder`` does, and scored with Table I's
+  metric over 1 s windows (250 samples). Sampling once per cycle would alias: the camera
+  moves at the PIC's refreshes, so a 20 ms grid sees every refresh at the same phase and
+  a run's score would depend on where in the cycle the grid fell relative to the PIC
+  (classical 3.80 or 5.37 px on the circle, predictive 4.49 or 2.13, for PIC phases
+  1–5 ms or 6–19 ms with the samples at 5 ms); the dense grid is the time average.
 
 Defaults are the rig's (docs/EXPERIMENTS.md "The rig replica"): 30 fps, capture → the
 sending cycle ≈ 13 ms at the median (= ``decide_ms`` 3 + the wait for the cycle, 10 on
@@ -41,7 +46,7 @@ FloatArray = npt.NDArray[np.float64]
 
 TARGET_PERIOD_MS = 50.0
 CYCLE_MS = 20.0
-WINDOW_SAMPLES = 50  # 1 s of 20 ms truth samples
+WINDOW_MS = 1000.0  # Table I's window
 SETTLED_PX = 0.5  # the servo counts as arrived within half a step of its setpoint
 
 
@@ -54,9 +59,12 @@ class RigTiming:
     pic_phase_ms: float = 10.0
     slew_px: float = 24.0
     servo_px_per_refresh: float = 28.8
-    truth_phase_ms: float = 5.0
+    truth_phase_ms: float = 1.0
+    truth_period_ms: float = 4.0
 
     def __post_init__(self) -> None:
+        if self.truth_period_ms <= 0 or CYCLE_MS % self.truth_period_ms:
+            raise ValueError(f"truth_period_ms must divide {CYCLE_MS} ms: {self}")
         if self.frame_period_ms <= 0 or self.decide_ms < 0 or self.slew_px <= 0:
             raise ValueError(f"rig timing must be positive: {self}")
         if not 0.0 <= self.pic_phase_ms < CYCLE_MS or not 0 <= self.truth_phase_ms < CYCLE_MS:
@@ -74,8 +82,8 @@ def simulate_rig(
     batch = learner.batch
     half_view = np.array([learner.params.image_width_px, learner.params.image_height_px]) / 2.0
     end_ms = duration_s * 1e3
-    n_samples = int((end_ms - timing.truth_phase_ms) // CYCLE_MS) + 1
-    error = ErrorAccumulator(batch, n_samples, WINDOW_SAMPLES)
+    n_samples = int((end_ms - timing.truth_phase_ms) // timing.truth_period_ms) + 1
+    error = ErrorAccumulator(batch, n_samples, round(WINDOW_MS / timing.truth_period_ms))
     camera = worlds.targets[:, 0].copy()  # where the servo points (the camera renders it)
     pulse = camera.copy()  # the host's pulse as last sent
     applied = camera.copy()  # the pulse the PIC drives
@@ -130,7 +138,7 @@ def simulate_rig(
             heapq.heappush(events, (t_ms + CYCLE_MS, _REFRESH, 0))
         elif k < n_samples:
             error.add(target - camera)
-            heapq.heappush(events, (t_ms + CYCLE_MS, _TRUTH, k + 1))
+            heapq.heappush(events, (t_ms + timing.truth_period_ms, _TRUTH, k + 1))
     rms, euclid, windows = error.rms_px(), error.rms_euclid_px(), error.window_rms()
     return [
         RunOutcome(

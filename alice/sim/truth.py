@@ -35,7 +35,11 @@ import numpy as np
 
 PoseFn = Callable[[], tuple[float, float]]
 ClocksFn = Callable[[], Mapping[str, float]]
-TRUTH_PERIOD_S = 0.020
+# Every 4 ms: five phases of each 20 ms servo cycle. A 20 ms grid would alias with the
+# PIC's refreshes (the camera moves at them, so every sample would fall at one phase of
+# the move and a run's score would depend on where that phase fell; alice/sim/rig_timing.py
+# has the figures); the dense grid gives the time average.
+TRUTH_PERIOD_S = 0.004
 TRUTH_HEADER = "t_s,ex_px,ey_px,target_x_px,target_y_px,pan_px,tilt_px"
 _FLUSH_EVERY = 50
 

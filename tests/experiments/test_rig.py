@@ -18,7 +18,7 @@ from alice.experiments.rig import merge, plan, plot, report, run, score
 from alice.learning.params import Algorithm
 from alice.sim.sim_camera import SimCamera, SimCameraSettings
 from alice.sim.tracking_error import windowed_rms
-from alice.sim.truth import NoisyTarget
+from alice.sim.truth import TRUTH_PERIOD_S, NoisyTarget
 from alice.telemetry.schema import ComponentStatus, HealthRecord, StateRecord
 
 
@@ -149,7 +149,7 @@ def test_a_short_rig_run_agrees_with_the_daemons_own_telemetry(tmp_path) -> None
     assert timing.exit_code == 0
     assert timing.health_records >= 10 and timing.state_records > 100
     # The truth is sampled every 20 ms from the first frame for the whole run.
-    assert timing.truth_samples + timing.truth_late >= 0.9 * 20.0 / 0.020
+    assert timing.truth_samples + timing.truth_late >= 0.9 * 20.0 / TRUTH_PERIOD_S
     assert result.record.window_rms_px.shape == (20,)
     assert np.isfinite(result.record.rms_px) and result.record.rms_px > 0.5
     # The same metric on the daemon's perceived offsets: the two views of one run agree

@@ -105,3 +105,23 @@ def test_without_the_pose_predictive_still_anticipates_from_its_own_setpoints() 
     blind = _circle_rms(Blind, Algorithm.PREDICTIVE)
     assert with_pose < 2.5 < classical
     assert blind < classical - 1.0  # SetpointPoses stands in for the pose at capture
+
+
+def _classical_circle_at(pic_phase_ms: float) -> float:
+    from alice.experiments.table1 import COLUMNS
+    from alice.sim.geometric import build_worlds
+
+    worlds = build_worlds([COLUMNS["5min"]], [0])
+    learner = BatchLearner([Algorithm.CLASSICAL], LearningParams(), [0])
+    (outcome,) = simulate_rig(learner, worlds, RigTiming(pic_phase_ms=pic_phase_ms), 20.0)
+    return outcome.rms_px
+
+
+def test_the_truth_grid_is_dense_so_the_score_does_not_alias_with_the_pic_refresh() -> None:
+    # On a 20 ms truth grid (samples at 5 ms) moving the PIC's refresh from 5 to 6 ms, past
+    # the samples, jumped classical's circle score 3.80 → 5.37 px; the 4 ms grid (five
+    # samples a cycle) leaves a fifth of that step (4.49 → 4.80; the model's servo jumps at
+    # each refresh, the virtual PIC's slews).
+    assert abs(_classical_circle_at(5.0) - _classical_circle_at(6.0)) < 0.5
+    with pytest.raises(ValueError, match="divide"):
+        RigTiming(truth_period_ms=3.0)

@@ -15,12 +15,12 @@ import numpy.typing as npt
 
 from alice.experiments.engine import RunRecord
 from alice.experiments.rig.plan import RigError, RigSpec
-from alice.sim.truth import TRUTH_HEADER
+from alice.sim.truth import TRUTH_HEADER, TRUTH_PERIOD_S
 from alice.telemetry.schema import EpisodeRecord, HealthRecord, StateRecord
 
 FloatArray = npt.NDArray[np.float64]
 WINDOW_S = 1.0
-TRUTH_PERIOD_S = 0.020
+CYCLE_S = 0.020  # the daemon's servo cycle (and the PIC's refresh period)
 LATE_TRUTH_SHARE = 0.05  # more truth samples skipped than this share flags the run
 
 
@@ -59,7 +59,7 @@ class Phases:
     pic_end_ms: float | None = None
 
 
-def phase_ms(t_s: float, origin_s: float, period_s: float = TRUTH_PERIOD_S) -> float:
+def phase_ms(t_s: float, origin_s: float, period_s: float = CYCLE_S) -> float:
     """``t_s`` as ms into the cycle of period ``period_s`` whose cycles start at ``origin_s``."""
     return ((t_s - origin_s) % period_s) * 1e3
 
@@ -266,7 +266,7 @@ def _record(
         rms_euclid_px=euclid,
         episodes=len(run_episodes),
         nu_bar_mean=float(np.mean(nus)) if nus else 0.0,
-        n_steps=round(run.duration_s / TRUTH_PERIOD_S),
+        n_steps=round(run.duration_s / CYCLE_S),  # the 20 ms loop's steps, as Table I's
         window_rms_px=window_rms,
     )
 
