@@ -274,3 +274,50 @@ def test_a_flagged_run_is_run_again_until_clean_and_every_attempt_is_kept(
     assert saved == [tmp_path, tmp_path / "rerun1", tmp_path / "rerun2"]
     nonlocal_missed[0] = iter([5, 0])
     assert [r.flagged for r in run.run_all([spec], rerun_flagged=0)] == [True]  # no rerun
+
+
+def test_reruns_count_once_in_every_table_and_claim(tmp_path, monkeypatch) -> None:
+    truth = np.zeros((300, 7))
+    truth[:, 0] = 0.02 * np.arange(300)
+    truth[:, 1] = 2.0
+    misses = {("classical", 0): iter([4, 3, 0])}  # classical seed 0: flagged twice, then clean
+
+    def fake_run_one(spec, work_dir, save_dir=None):
+        missed = next(misses.get((spec.algorithm.canonical, spec.seed), iter([0])))
+        healths = [_health(0.0, 0), _health(5.9, missed)]
+        return score.summarise(spec, truth, states=[], healths=healths, episodes=[])
+
+    monkeypatch.setattr(run, "run_one", fake_run_one)
+    specs = plan.plan(
+        [Algorithm.CLASSICAL, Algorithm.ACTOR_CRITIC], ["noise"], [0, 1, 2], duration_s=6.0
+    )
+    results = run.run_all(specs, rerun_flagged=2)
+    assert len(results) == 8  # 6 specs, two extra attempts
+    report.write_rig(tmp_path, results, {"seeds": [0, 1, 2]}, "cmd", 1.0)  # (crashed: 3 vs 2)
+    written = json.loads((tmp_path / "results.json").read_text())
+    assert len(written["runs"]) == 8
+    assert {c["algorithm"]: c["n"] for c in written["cells_clean"]} == {
+        "classical": 3,
+        "actor_critic": 3,
+    }
+    assert {c["algorithm"]: c["n"] for c in written["cells"]} == {"classical": 3, "actor_critic": 3}
+    [contrast_row] = [c for c in written["contrasts_clean"] if c["other"] == "actor_critic"]
+    assert contrast_row["n"] == 3
+
+
+def test_a_failing_report_does_not_stop_the_campaign(monkeypatch) -> None:
+    truth = np.zeros((300, 7))
+    truth[:, 0] = 0.02 * np.arange(300)
+    monkeypatch.setattr(
+        run,
+        "run_one",
+        lambda spec, work_dir, save_dir=None: score.summarise(
+            spec, truth, states=[], healths=[_health(0.0, 0)], episodes=[]
+        ),
+    )
+
+    def broken(result: score.RigResult) -> None:
+        raise ValueError("a report bug")
+
+    specs = plan.plan([Algorithm.CLASSICAL], ["noise"], [0, 1], duration_s=6.0)
+    assert len(run.run_all(specs, on_result=broken)) == 2

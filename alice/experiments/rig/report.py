@@ -98,6 +98,16 @@ def timing_markdown(results: Sequence[RigResult]) -> str:
     return "\n".join(lines)
 
 
+def _one_per_spec(results: Sequence[RigResult], *, newest: bool) -> list[RigResult]:
+    """The first (or newest) result of each (algorithm, column label, seed), in order."""
+    kept: dict[tuple[str, str, int], RigResult] = {}
+    for r in results:
+        key = (r.record.algorithm, r.record.column, r.record.seed)
+        if newest or key not in kept:
+            kept[key] = r
+    return list(kept.values())
+
+
 def _claims_of(rows: Sequence[RunRecord]) -> list[ClaimResult]:
     complete = _complete_seeds(rows)
     return check_claims_run(cells_of(complete)) if complete else []
@@ -116,14 +126,19 @@ def write_rig(
     and the cells of the clean runs alone) and report.md. ``provenance``: one block per
     invocation that made the runs (``alice.experiments.provenance``; several after a merge)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    records = [r.record for r in results]
-    clean = [r.record for r in results if not r.flagged]
-    table1 = [r for r in results if not r.spec.variant]  # Table I's own columns: the claims
-    claims_all = _claims_of([r.record for r in table1])
-    claims_clean = _claims_of([r.record for r in table1 if not r.flagged])
+    # One run per (algorithm, column, seed) in each view: the clean view takes the newest
+    # clean attempt, the sensitivity view each spec's first attempt, flagged or not (what
+    # the campaign would have had without reruns).
+    firsts = _one_per_spec(results, newest=False)
+    cleans = _one_per_spec([r for r in results if not r.flagged], newest=True)
+    records = [r.record for r in firsts]
+    clean = [r.record for r in cleans]
+    claims_all = _claims_of([r.record for r in firsts if not r.spec.variant])
+    claims_clean = _claims_of([r.record for r in cleans if not r.spec.variant])
     n_flagged = sum(r.flagged for r in results)
     summaries = [r.summary() for r in results]
-    found, modes = paired_contrasts(summaries), mixtures(summaries)
+    clean_summaries = [r.summary() for r in cleans]
+    found, modes = paired_contrasts(clean_summaries), mixtures(clean_summaries)
     document = {
         "config": dict(config),
         "command": command,

@@ -15,6 +15,7 @@ import sys
 import tempfile
 import threading
 import time
+import traceback
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -254,7 +255,11 @@ def run_all(
             results[i].append(result)
             if on_result is not None:
                 with lock:
-                    on_result(result)
+                    try:
+                        on_result(result)
+                    except Exception as exc:  # a report's fault must not stop the campaign
+                        print(f"rig: reporting a result failed: {exc!r}", file=sys.stderr)
+                        traceback.print_exc()
             if not result.flagged:
                 return
 
