@@ -8,7 +8,6 @@ picks up on its next step. Nothing here waits for the control loop.
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,6 +33,7 @@ from alice.errors import AliceError
 from alice.histogram import Histogram
 from alice.latest import Latest
 from alice.messages import Frame
+from alice.ring import FloatRing
 from alice.service.controller_bank import ControllerBank
 from alice.service.coverage import CoverageUpdater, ProcessCoveragePool
 from alice.service.gc_pauses import GcPauses
@@ -83,7 +83,7 @@ class LoopState:
     # (replaced by a newer one)
     frames_dropped_capture: int = 0
     frames_dropped_locate: int = 0
-    frame_to_command_ms: deque[float] = field(default_factory=lambda: deque(maxlen=3000))
+    frame_to_command_ms: FloatRing = field(default_factory=lambda: FloatRing(3000))  # fixed size
     # since start, for /metrics (seconds): capture → servo command, and locating a frame
     frame_to_command_s: Histogram = field(
         default_factory=lambda: Histogram(FRAME_TO_COMMAND_BUCKETS_S)

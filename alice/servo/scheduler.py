@@ -11,13 +11,13 @@ reports, so the servos never jump to an old command.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
 
 from alice.clock import Clock
 from alice.latest import Latest
+from alice.ring import FloatRing
 from alice.servo.limits import ChannelLimits, clamp_us, slew_limit, steps_to_us
 from alice.servo.protocol import Channel, ParkMode, Pulses
 from alice.servo.servo_link import ServoLink
@@ -71,7 +71,8 @@ class SchedulerStats:
     max_lateness_at_s: float = 0.0  # its deadline (the scheduler's clock)
     last_missed_at_s: float = 0.0  # the deadline of the newest cycle that missed windows
     grid_origin_s: float = 0.0  # deadlines fall at grid_origin_s + k·period (the clock's time)
-    recent_lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=3000))
+    # the newest 3000 (a minute at 50 Hz), unboxed: its memory is fixed from the start
+    recent_lateness_s: FloatRing = field(default_factory=lambda: FloatRing(3000))
     lateness_le: list[int] = field(default_factory=_zero_buckets)  # cycles ≤ each bucket bound
     lateness_sum_s: float = 0.0  # of every cycle: the histogram's _sum
 
@@ -97,27 +98,31 @@ class SchedulerStats:
 
     def lateness_percentile_s(self, q: float) -> float:
         """Nearest-rank percentile (q in [0, 100]) of the recent lateness window."""
-        values = sorted(self.recent_lateness_s)
-        if not values:
-            return 0.0
-        rank = max(1, math.ceil(q / 100.0 * len(values)))
-        return values[rank - 1]
+        return _nearest_rank(sorted(self.recent_lateness_s.packed()), q)
 
     def snapshot(self) -> dict[str, float | int]:
+        recent = sorted(self.recent_lateness_s.packed())  # one sort for both percentiles
         return {
             "cycles": self.cycles,
             "missed_windows": self.missed_windows,
             "frames_sent": self.frames_sent,
             "cycles_unsent": self.cycles_unsent,
             "holds": self.holds,
-            "lateness_p50_ms": self.lateness_percentile_s(50) * 1e3,
-            "lateness_p99_ms": self.lateness_percentile_s(99) * 1e3,
+            "lateness_p50_ms": _nearest_rank(recent, 50) * 1e3,
+            "lateness_p99_ms": _nearest_rank(recent, 99) * 1e3,
             "lateness_max_ms": self.max_lateness_s * 1e3,
             "lateness_max_cycle": self.max_lateness_cycle,
             "lateness_max_at_s": round(self.max_lateness_at_s, 4),
             "missed_last_at_s": round(self.last_missed_at_s, 4),
             "grid_origin_s": round(self.grid_origin_s, 6),
         }
+
+
+def _nearest_rank(ordered: list[float], q: float) -> float:
+    """The nearest-rank percentile (q in [0, 100]) of sorted values; 0.0 of none."""
+    if not ordered:
+        return 0.0
+    return ordered[max(1, math.ceil(q / 100.0 * len(ordered))) - 1]
 
 
 class ServoScheduler:

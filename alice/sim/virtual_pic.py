@@ -25,6 +25,7 @@ import tty
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -173,7 +174,7 @@ class VirtualPic:
     def applied_targets(self) -> list[Pulses]:
         """Every SET_TARGETS the PIC applied (the newest 10 000)."""
         with self._lock:
-            return list(self._model.applied_targets)
+            return cast(list[Pulses], self._model.applied_targets.rows())
 
     @property
     def pty_path(self) -> str | None:

@@ -13,10 +13,10 @@ simulated camera looks through them. ``VirtualPic`` runs this behind a pseudo-te
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from alice.ring import IntRowRing
 from alice.servo.codec import FrameDecoder, Malformed, encode, parse
 from alice.servo.protocol import (
     CHANNEL_COUNT,
@@ -100,7 +100,8 @@ class PicModel:
     def __init__(self, now_s: float, servo_speed_us_per_s: float = 6000.0) -> None:
         self.servo_speed_us_per_s = servo_speed_us_per_s
         self.servo_positions_us = [float(FIRST_POWER_UP_US)] * CHANNEL_COUNT
-        self.applied_targets: deque[Pulses] = deque(maxlen=10_000)
+        # the newest 10 000 (200 s at 50 Hz) as unboxed ints: fixed memory from the start
+        self.applied_targets = IntRowRing(10_000, CHANNEL_COUNT)
         self.frames_applied = 0
         self.resets = -1
         self.boot(now_s, (FIRST_POWER_UP_US,) * CHANNEL_COUNT)
