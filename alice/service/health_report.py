@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+from alice.service.heap_trim import HeapTrim
 from alice.service.metrics import percentile
 from alice.service.records import health_record
 from alice.service.robot import Robot
@@ -26,9 +27,11 @@ class HealthReport:
         parts = robot.parts
         self._last_frames = parts.camera.health().frames
         self._last_t_s = parts.clock.now_s()
+        self._heap = HeapTrim()  # freed frame pages back to the kernel every 10 s (issue 24)
 
     def record(self) -> HealthRecord:
         p = self._robot.parts
+        self._heap.maybe()
         now_s = p.clock.now_s()
         counters = {
             "camera": self._camera(now_s),
@@ -76,7 +79,7 @@ class HealthReport:
         return ComponentStatus(
             ok=True,
             detail=f"{self._robot.parts.gc.frozen_objects} objects frozen after start-up",
-            counters=self._robot.parts.gc.counters(),
+            counters=self._robot.parts.gc.counters() | self._heap.counters(),
         )
 
 
