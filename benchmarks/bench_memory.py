@@ -269,6 +269,7 @@ class Notified:
 
     def wait_for(self, word: str, deadline_s: float, proc: subprocess.Popen[Any]) -> float:
         """monotonic time at which a datagram with ``word`` came (RuntimeError if none)."""
+        start_s = time.monotonic()
         while time.monotonic() < deadline_s:
             self.sock.settimeout(0.2)
             try:
@@ -280,7 +281,7 @@ class Notified:
                 continue
             if word in message.split("\n"):
                 return time.monotonic()
-        raise RuntimeError(f"no {word} within {READY_TIMEOUT_S:g} s")
+        raise RuntimeError(f"no {word} within {deadline_s - start_s:.0f} s")
 
     def close(self) -> None:
         self.sock.close()
@@ -289,7 +290,11 @@ class Notified:
 
 
 def start_daemon(
-    config: Path, notify: Notified, log: IO[str], sim: bool
+    config: Path,
+    notify: Notified,
+    log: IO[str],
+    sim: bool,
+    ready_timeout_s: float = READY_TIMEOUT_S,
 ) -> tuple[subprocess.Popen[bytes], float, dict[str, float]]:
     env = clean_env() | EXTRA_ENV
     env["NOTIFY_SOCKET"] = str(notify.path)
@@ -301,7 +306,7 @@ def start_daemon(
     proc = subprocess.Popen(
         argv, env=env, stdout=log, stderr=log, stdin=subprocess.DEVNULL, cwd=REPO
     )
-    ready_t = notify.wait_for("READY=1", t0 + READY_TIMEOUT_S, proc)
+    ready_t = notify.wait_for("READY=1", t0 + ready_timeout_s, proc)
     return proc, ready_t - t0, tree_cpu_s(proc.pid)
 
 
@@ -417,7 +422,7 @@ def measure_path(path: str, args: argparse.Namespace, work: Path, log: IO[str]) 
         notify = Notified(work / "notify.sock")
         stack.callback(notify.close)
         for k in range(args.starts):
-            proc, ready_s, cpu = start_daemon(config, notify, log, sim)
+            proc, ready_s, cpu = start_daemon(config, notify, log, sim, args.ready_timeout_s)
             last = k == args.starts - 1
             try:
                 if last:
@@ -550,6 +555,12 @@ def main() -> int:
     parser.add_argument("--starts", type=int, default=5, help="starts per path (READY median)")
     parser.add_argument("--settle-s", type=float, default=15.0, help="READY → memory read")
     parser.add_argument("--soak-s", type=float, default=600.0, help="then RSS again (0: skip)")
+    parser.add_argument(
+        "--ready-timeout-s",
+        type=float,
+        default=READY_TIMEOUT_S,
+        help="give up on a start after this long without READY (a busy machine needs more)",
+    )
     parser.add_argument("--json", help="also write every figure here")
     parser.add_argument("--markdown", action="store_true", help="print markdown tables")
     parser.add_argument("--log", help="the daemons' output (default: a temporary file)")
