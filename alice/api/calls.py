@@ -20,10 +20,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from typing import Annotated, Any, ClassVar, Generic, Literal, Protocol, TypeVar, get_args
+from typing import (
+    TYPE_CHECKING,
+    Annotated,
+    Any,
+    ClassVar,
+    Generic,
+    Literal,
+    Protocol,
+    TypeVar,
+    get_args,
+)
 
-import numpy as np
-import numpy.typing as npt
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -45,6 +53,10 @@ from alice.control import (
     Region,
     Status,
 )
+
+if TYPE_CHECKING:  # numpy where the pixels become an image only: the API process has none
+    import numpy as np
+    import numpy.typing as npt
 
 R = TypeVar("R")
 
@@ -184,10 +196,14 @@ class SetTemplate(Call[None]):
 
     @classmethod
     def of(cls, image: npt.NDArray[np.uint8]) -> SetTemplate:
+        import numpy as np  # the first upload's, with OpenCV (alice.api.template_upload)
+
         pixels = np.ascontiguousarray(image, dtype=np.uint8)
         return cls(shape=pixels.shape, pixels=pixels.tobytes())
 
     def arguments(self) -> dict[str, Any]:
+        import numpy as np  # on the daemon's side, where numpy is loaded anyway
+
         image = np.frombuffer(self.pixels, np.uint8).reshape(self.shape).copy()
         return {"image": image}
 

@@ -9,9 +9,11 @@ file (no PNG ``IEND`` / JPEG end-of-image marker) is refused rather than decoded
 from __future__ import annotations
 
 import struct
+from typing import TYPE_CHECKING
 
-import numpy as np
-import numpy.typing as npt
+if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SOI = b"\xff\xd8"
@@ -88,9 +90,11 @@ def decode_template(
             f"template is {width_px}×{height_px} px; at most {max_width_px}×{max_height_px} px "
             "(it must fit inside the camera frame) — crop it around the target"
         )
-    # OpenCV is loaded by the first upload, not with the API process: an idle API child
-    # stays ~30 MiB smaller, and a hostile file is still decoded here, not in the daemon
+    # OpenCV and numpy are loaded by the first upload, not with the API process: an idle
+    # API child stays smaller and starts sooner, and a hostile file is still decoded here,
+    # not in the daemon
     import cv2
+    import numpy as np
 
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if image is None:

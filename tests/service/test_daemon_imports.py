@@ -9,7 +9,8 @@ the tree write ``sorted(sys.modules)`` to ``<dir>/<pid>.modules`` on SIGUSR2 (Py
 Issue 24: the daemon imports none of fastapi, starlette, scipy, matplotlib, rich, mcap or
 foxglove; the coverage worker and its fork server only what ν̄ needs (numpy and the
 rough-set code: no pydantic, OpenCV, Zenoh or web stack); the API process only the API
-(no OpenCV, Zenoh, scipy or matplotlib).
+(no numpy, OpenCV, Zenoh, scipy or matplotlib: a template upload loads OpenCV and numpy on
+first use).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import httpx
 import pytest
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
@@ -56,7 +58,7 @@ NEVER_IN_COVERAGE = (
     "alice.service.daemon",
     "alice.api",
 )
-NEVER_IN_API = ("scipy", "matplotlib", "rich", "mcap", "foxglove", "cv2", "zenoh")
+NEVER_IN_API = ("numpy", "scipy", "matplotlib", "rich", "mcap", "foxglove", "cv2", "zenoh")
 
 
 def free_port() -> int:
@@ -142,10 +144,11 @@ def running_daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[i
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(notify_path))
     env = {k: v for k, v in os.environ.items() if not k.startswith("ALICE_")}
+    port = free_port()
     env.update(
         PYTHONPATH=os.pathsep.join([str(hook_dir), *filter(None, [env.get("PYTHONPATH")])]),
         NOTIFY_SOCKET=str(notify_path),
-        ALICE_API__PORT="0",
+        ALICE_API__PORT=str(port),
         ALICE_TELEMETRY__ZENOH__LISTEN=f'["tcp/127.0.0.1:{free_port()}"]',
         ALICE_STORE__DIRECTORY=str(tmp_path / "state"),
     )
@@ -167,6 +170,9 @@ def running_daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[i
             except TimeoutError:
                 continue
         assert ready, f"no READY=1 from the daemon (exit {proc.poll()})"
+        # READY comes once the API's socket listens; its process may still be importing.
+        # Its modules are read once it serves: any answer to a request sent now says so.
+        httpx.get(f"http://127.0.0.1:{port}/health", timeout=60)
         yield proc.pid, dump_dir
     finally:
         if proc.poll() is None:
@@ -182,7 +188,8 @@ def running_daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[i
 
 
 def tree_of(root: int) -> dict[str, list[int]]:
-    """The tree once its coverage worker and API child are up (both start before READY)."""
+    """The tree once its coverage worker and API child are up (both start before READY;
+    the fixture waited until the API child served)."""
     deadline_s = time.monotonic() + 20
     found = roles(root)
     while not ("coverage worker" in found and "api" in found) and time.monotonic() < deadline_s:
