@@ -8,6 +8,13 @@ socket pair, receives its settings and token over the pair, lowers its own prior
 an ``alice.api.ipc.RemoteControl`` and serves. The daemon's end of the pair is read on the
 control loop by an ``alice.api.ipc.ControlEndpoint``: only the child parses HTTP.
 
+The daemon does not wait for the child to serve (:meth:`ApiProcess.launch`): READY comes
+once the socket listens, and a client that connects meanwhile waits in the backlog (2048)
+until the child accepts — answered a little later, never refused. A child that ends before
+it served, or has not served ``start_timeout_s`` (60 s) after it started, is logged (with
+the hint that ``[api] isolation = "thread"`` serves from inside the daemon), shown on
+``/health`` and replaced like any other.
+
 Supervision, all on the control loop and never waiting on the child: when the pair closes
 (the child exited or was killed), the exit is reaped, logged and shown on ``/health``
 (component ``api``) and in the telemetry health record, and a new child is started after a
@@ -46,14 +53,18 @@ from alice.api.ipc import (
 from alice.api.models import ApiSettings
 from alice.backoff import Backoff
 from alice.control import ComponentHealth, Metric, MetricKind, RobotControl
-from alice.errors import AliceError
 
 log = logging.getLogger(__name__)
 
 RESTART_MIN_S = 0.5
 RESTART_MAX_S = 30.0
 RESET_AFTER_S = 60.0  # a child that served this long starts the back-off afresh
+START_TIMEOUT_S = 60.0  # a child that has not said hello by then is killed and replaced
 _REAP_GRACE_S = 2.0
+_NEVER_SERVED_HINT = (
+    ' (see its lines above; if no process ever serves, set [api] isolation = "thread" to'
+    " serve the API inside the daemon)"
+)
 _POLL_S = 0.05
 
 
@@ -113,6 +124,7 @@ class ApiProcess:
         restart_min_s: float = RESTART_MIN_S,
         restart_max_s: float = RESTART_MAX_S,
         hung_after_s: float = HUNG_AFTER_S,
+        start_timeout_s: float = START_TIMEOUT_S,
     ) -> None:
         self.settings = settings
         self.token = token
@@ -126,6 +138,8 @@ class ApiProcess:
         )
         self.restart_min_s = restart_min_s
         self.restart_max_s = restart_max_s
+        self.start_timeout_s = start_timeout_s
+        self.ever_served = False
         self.pid: int | None = None
         self.restarts = 0
         self.hangs = 0  # children killed for silence (stopped, or their loop blocked)
@@ -137,6 +151,8 @@ class ApiProcess:
         self._proc: subprocess.Popen[bytes] | None = None
         self._session: asyncio.Task[None] | None = None
         self._hello: asyncio.Future[int] | None = None
+        self._hello_timer: asyncio.TimerHandle | None = None
+        self._start_failure = ""  # why the child that just ended never served
         self._started_at = 0.0
         self._stopping = False
         self._stop_event: asyncio.Event | None = None
@@ -175,26 +191,15 @@ class ApiProcess:
         ]
 
     # ------------------------------------------------------------------ life cycle
-    async def start(self, timeout_s: float = 60.0) -> None:
-        """Start the first child and wait until it serves; an AliceError if it does not."""
+    def launch(self) -> None:
+        """Start the first child and return at once: :meth:`run` watches it from here on.
+
+        The listening socket is already bound, so a client that connects before the child
+        accepts waits in its backlog and is answered once the child serves; a child that
+        ends before it served (or does not serve within ``start_timeout_s``) is logged,
+        shown on ``/health`` and replaced like any other."""
         self._stop_event = asyncio.Event()
         self._spawn()
-        assert self._hello is not None and self._session is not None
-        waits: list[asyncio.Future[Any]] = [self._hello, self._session]
-        done, _ = await asyncio.wait(waits, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED)
-        if self._hello in done:
-            return
-        proc = self._proc
-        with contextlib.suppress(ProcessLookupError):
-            if proc is not None and proc.poll() is None:
-                proc.kill()
-        await self._reap()
-        self._session.cancel()
-        how = exit_text(proc.returncode if proc is not None else None)
-        raise AliceError(
-            f"the control API process {how} before it served (see its lines above); "
-            'set [api] isolation = "thread" to serve it inside the daemon instead'
-        )
 
     def _spawn(self) -> None:
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -225,7 +230,17 @@ class ApiProcess:
         self.detail = f"starting process {proc.pid}, {self.restarts} restarts"
         loop = asyncio.get_running_loop()
         self._hello = loop.create_future()
+        self._hello_timer = loop.call_later(self.start_timeout_s, self._hello_overdue, proc)
         self._session = loop.create_task(self._serve(ours), name="api-channel")
+
+    def _hello_overdue(self, proc: subprocess.Popen[bytes]) -> None:
+        """SIGKILL a child that has not served ``start_timeout_s`` after it was started."""
+        if proc is not self._proc or proc.poll() is not None:
+            return
+        self._start_failure = f"did not serve within {self.start_timeout_s:g} s"
+        log.error("control API: process %s %s; killing it", proc.pid, self._start_failure)
+        with contextlib.suppress(ProcessLookupError):
+            proc.kill()
 
     async def _serve(self, sock: socket.socket) -> None:
         reader, writer = await asyncio.open_unix_connection(sock=sock)
@@ -251,7 +266,10 @@ class ApiProcess:
                 proc.kill()
 
     def _on_hello(self, pid: int) -> None:
+        if self._hello_timer is not None:
+            self._hello_timer.cancel()
         self.serving = True
+        self.ever_served = True
         self.detail = (
             f"process {self.pid}, {self.restarts} restarts{self.last_exit}{self.last_hang}"
         )
@@ -285,12 +303,15 @@ class ApiProcess:
             recent_hangs += self._hung_last
             self._hung_last = False
             backoff_s = 0.0 if hung_first else backoff.delay_s
-            proc = self._proc
-            how = exit_text(proc.returncode if proc is not None else None)
+            how = self._how_it_ended()
             self.last_exit = f" (the last one, process {self.pid}, {how})"
             self.detail = f"down: process {self.pid} {how}; restarting in {backoff_s:g} s"
             log.error(
-                "control API: process %s %s; starting another in %g s", self.pid, how, backoff_s
+                "control API: process %s %s; starting another in %g s%s",
+                self.pid,
+                how,
+                backoff_s,
+                "" if self.ever_served else _NEVER_SERVED_HINT,
             )
             assert self._stop_event is not None
             if backoff_s > 0.0:
@@ -307,6 +328,17 @@ class ApiProcess:
                 self._session = None
                 self._started_at = time.monotonic()
         self.endpoint.close()
+
+    def _how_it_ended(self) -> str:
+        """The exit of the child that just ended, and whether it ended before it served."""
+        if self._hello_timer is not None:
+            self._hello_timer.cancel()
+        proc = self._proc
+        how = exit_text(proc.returncode if proc is not None else None)
+        if self._hello is not None and not self._hello.done():
+            why, self._start_failure = self._start_failure, ""
+            how = f"{why}: it {how}" if why else f"{how} before it served"
+        return how
 
     async def _reap(self) -> None:
         """Wait (polling, never blocking the loop) for the child to exit; SIGKILL it after

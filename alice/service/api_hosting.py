@@ -11,8 +11,11 @@
   FastAPI for it.
 
 Either way the port is bound in :meth:`ApiHost.start`, before READY: a port in use fails the
-start-up with a message naming it. The daemon runs :meth:`ApiHost.serve` as its ``api``
-task and calls :meth:`ApiHost.stop` first thing at shutdown.
+start-up with a message naming it. The process host does not wait for its child to serve
+(a second interpreter importing FastAPI and uvicorn, ~0.8 s of CPU): a request sent at READY
+waits in the listen backlog until the child accepts it. The daemon runs
+:meth:`ApiHost.serve` as its ``api`` task and calls :meth:`ApiHost.stop` first thing at
+shutdown.
 """
 
 from __future__ import annotations
@@ -47,7 +50,8 @@ class ApiHost(Protocol):
         ...
 
     async def start(self) -> None:
-        """Bind the socket and make the server ready to serve; an error says why not."""
+        """Bind the socket and get the server going; an error says why not. A client that
+        connects before the server accepts waits in the socket's backlog."""
         ...
 
     async def serve(self) -> None:
@@ -87,7 +91,7 @@ class ProcessApiHost:
     async def start(self) -> None:
         self._socket = bind_api_socket(self._settings)  # a port in use fails here, before READY
         self._process = ApiProcess(self._robot, self._settings, self.token, self._socket)
-        await self._process.start()
+        self._process.launch()  # READY need not wait for its imports: clients wait in the backlog
 
     async def serve(self) -> None:
         if self._process is None:
