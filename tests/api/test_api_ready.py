@@ -9,7 +9,9 @@ child is held or failed by a ``sitecustomize`` module this test alone puts on
 only in the API child (``alice.api.child`` on its command line), by files in a directory:
 
 * ``hold``: the child waits, before any of its imports, until the file is removed;
-* ``fail``: the child removes the file and exits with status 3 (so only the first fails).
+* ``fail``: the child removes the file and exits with status 3 (so only the first fails);
+* ``nice-at-import`` is written with the child's nice value when it starts importing the
+  web stack (``alice.api.app``).
 
 No timing is asserted: every wait is a generous bound on something that must happen.
 """
@@ -47,6 +49,17 @@ if _gate and "alice.api.child" in sys.orig_argv:
     _deadline = time.monotonic() + 120
     while os.path.exists(os.path.join(_gate, "hold")) and time.monotonic() < _deadline:
         time.sleep(0.02)
+
+    class _NiceAtImport:
+        @staticmethod
+        def find_spec(name, path=None, target=None):
+            if name == "alice.api.app":
+                nice = os.getpriority(os.PRIO_PROCESS, 0)
+                with open(os.path.join(_gate, "nice-at-import"), "w") as f:
+                    f.write(str(nice))
+            return None
+
+    sys.meta_path.insert(0, _NiceAtImport)
 '''
 READY_WAIT_S = 60.0  # the daemon's own start-up on a busy VM; the held child is not in it
 WAIT_S = 60.0
@@ -55,7 +68,9 @@ WAIT_S = 60.0
 class Gated:
     """A sim robot whose API child the test holds or fails; READY read from its socket."""
 
-    def __init__(self, tmp: Path, name: str, *, hold: bool = False, fail: bool = False) -> None:
+    def __init__(
+        self, tmp: Path, name: str, *, hold: bool = False, fail: bool = False, **extra: str
+    ) -> None:
         self.gate = tmp / "gate"
         self.gate.mkdir()
         hook = tmp / "hook"
@@ -75,7 +90,7 @@ class Gated:
             PYTHONPATH=path,
             NOTIFY_SOCKET=str(tmp / "notify.sock"),
             ALICE_TELEMETRY__ENABLED="false",
-            **{GATE_VAR: str(self.gate)},
+            **{GATE_VAR: str(self.gate), **extra},
         )
 
     def wait_ready(self) -> None:
@@ -192,3 +207,15 @@ def test_a_child_that_fails_to_start_is_reported_and_replaced(
     ), api
     assert re.search(r"\b1 restarts\b", api["detail"]), api
     assert robot.robot.proc.poll() is None
+
+
+def test_the_child_lowers_its_priority_before_it_imports_the_web_stack(
+    tmp_path: Path, gated: list[Gated]
+) -> None:
+    """Its imports (~0.8 s of CPU) yield to the daemon's start-up on a busy core."""
+    robot = Gated(tmp_path, "nice", ALICE_API__PROCESS_NICE="7")
+    gated.append(robot)
+    robot.wait_ready()
+    seen = robot.gate / "nice-at-import"
+    wait_until(lambda: seen.exists() and seen.read_text(), WAIT_S, "the child's imports")
+    assert int(seen.read_text()) == max(7, os.getpriority(os.PRIO_PROCESS, 0))  # never lower
