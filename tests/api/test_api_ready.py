@@ -202,8 +202,9 @@ def test_a_child_that_fails_to_start_is_reported_and_replaced(
     report = wait_until(replacement_health, WAIT_S, "a new API child to serve")
     api = report["components"]["api"]  # type: ignore[index]
     assert api["ok"] is True, api
-    assert f"(the last one, process {failed}, exited with status 3 before it served)" in (
-        api["detail"]
+    assert (
+        f"(the last one, process {failed}, exited with status 3 before it served)"
+        in (api["detail"])
     ), api
     assert re.search(r"\b1 restarts\b", api["detail"]), api
     assert robot.robot.proc.poll() is None
