@@ -16,8 +16,10 @@ releases the GIL), ν̄ in a worker process, table saves in a thread: nothing sl
 the loop. The HTTP server parses requests in its own process
 (``alice.api.process``; or, with ``[api] isolation = "thread"``, on its own thread and event
 loop): each robot call it makes is answered on this loop, one bounded call at a time.
-systemd gets READY once the devices are up and WATCHDOG pings only from servo cycles that
-kept their deadline.
+systemd gets READY once the devices are up, the coverage worker runs (started alongside the
+devices) and the API's socket listens (its process may still be importing: a request sent
+at READY waits in the backlog and is answered), and WATCHDOG pings only from servo cycles
+that kept their deadline.
 
 :class:`TaskGraph` wires the stages and runs them; each is a module of its own:
 ``frame_intake`` (camera → locate thread → loop), ``control_step`` (the step on each located
@@ -295,6 +297,14 @@ def describe(graph: TaskGraph, settings: AliceSettings) -> str:
     return "\n".join(lines)
 
 
+async def _cancelled(task: asyncio.Task[None]) -> None:
+    """``task`` ended: cancelled if it still runs (its own error is the caller's to tell)."""
+    if not task.done():
+        task.cancel()
+    with contextlib.suppress(asyncio.CancelledError, Exception):
+        await task
+
+
 async def run_daemon(
     settings: AliceSettings, out: TextIO = sys.stdout, on_ready: Callable[[], None] | None = None
 ) -> int:
@@ -316,14 +326,18 @@ async def run_daemon(
     graph: TaskGraph | None = None
     report: ShutdownReport | None = None
     cv2.setNumThreads(settings.vision.opencv_threads)
+    # The coverage worker is another interpreter: it starts while the devices open (on two
+    # cores the two overlap) and is up before READY. The fork server is started by fork +
+    # exec, so the threads Zenoh and OpenCV start meanwhile are not copied into it.
+    pool_started = asyncio.create_task(pool.start(), name="coverage-start")
     try:
-        await pool.start()  # before Zenoh and OpenCV start threads: the fork server forks clean
         async with (
             open_devices(settings) as devices,
             telemetry_sink(settings.telemetry) as telemetry,
         ):
             graph = TaskGraph(settings, devices, telemetry, pool, notifier, stop=stop_requested)
             await graph.prepare()
+            await pool_started
             if settings.loop.gc_freeze:
                 took_ms, frozen = freeze_start_up_objects()
                 graph.gc.frozen_objects = frozen  # gc.get_freeze_count() walks them: ~24 ms
@@ -337,6 +351,7 @@ async def run_daemon(
                 on_ready()
             await run
     finally:
+        await _cancelled(pool_started)  # the devices failed to open: no worker is waited for
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.remove_signal_handler(sig)
         if graph is not None:
