@@ -88,7 +88,7 @@ def test_the_devices_open_while_the_coverage_worker_starts_and_ready_waits_for_i
         stderr=subprocess.DEVNULL,
     )
     try:
-        wait_until(lambda: (gate / "held").exists(), WAIT_S, "the coverage worker to start")
+        wait_until((gate / "held").exists, WAIT_S, "the coverage worker to start")
         # held at its start-up: the devices and Zenoh open all the same
         wait_until(lambda: accepts(zenoh_port), WAIT_S, "Zenoh to listen (devices opened)")
         answer = httpx.get(f"http://127.0.0.1:{api_port}/health", timeout=WAIT_S)
