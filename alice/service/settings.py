@@ -4,7 +4,8 @@ Sources, later ones winning: the defaults below, a TOML file (``alice run --conf
 then ``ALICE_<SECTION>__<KEY>=value`` environment variables (``ALICE_API__PORT=8081``,
 ``ALICE_TELEMETRY__ZENOH__LISTEN='["tcp/127.0.0.1:7447"]'``: lists and tables as JSON).
 pydantic-settings reads the variables (its environment source: prefix, ``__`` nesting, JSON
-for lists and tables, names in any case); the file is read by :func:`alice.config.read_toml`,
+for lists and tables, names in any case; ``alice.service.setting_variables``, imported only
+when there are any); the file is read by :func:`alice.config.read_toml`,
 whose errors name the file and line; every validation error names the field
 (:func:`alice.config.validate`).
 
@@ -24,11 +25,9 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal, cast
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
-from pydantic.fields import FieldInfo
-from pydantic_settings import BaseSettings, EnvSettingsSource, SettingsError
 
 from alice.api.models import ApiSettings
 from alice.config import deep_merge, read_toml, validate
@@ -204,27 +203,6 @@ class AliceSettings(BaseModel):
         return self.model_copy(update={"devices": devices})
 
 
-class SettingVariables(EnvSettingsSource):
-    """The ``ALICE_<SECTION>__<KEY>`` variables of ``environ`` as nested tables.
-
-    pydantic-settings' environment source, given the mapping to read, keeping only names
-    with a section (``ALICE_API_TOKEN`` is not a setting). A list or table that is not valid
-    JSON is left as the string it is, for the model to refuse naming the field.
-    """
-
-    def __init__(self, environ: Mapping[str, str]) -> None:
-        # the source only reads the model's fields and config: any pydantic model will do
-        model = cast(type[BaseSettings], AliceSettings)
-        super().__init__(model, env_prefix=ENV_PREFIX, env_nested_delimiter=ENV_NESTING)
-        self.env_vars = {k.lower(): v for k, v in setting_variables(environ).items()}
-
-    def decode_complex_value(self, field_name: str, field: FieldInfo, value: Any) -> Any:
-        try:
-            return super().decode_complex_value(field_name, field, value)
-        except ValueError:
-            return value
-
-
 def setting_variables(environ: Mapping[str, str]) -> dict[str, str]:
     """The ``ALICE_<SECTION>__…`` variables of ``environ``; ``ConfigError`` for one whose
     section is not a table of the settings (a typo would otherwise be ignored), or for two
@@ -262,9 +240,11 @@ def load_settings(
     names every bad field."""
     data: dict[str, Any] = read_toml(config_file) if config_file is not None else {}
     source = str(config_file) if config_file is not None else "settings"
-    try:
-        variables = SettingVariables(os.environ if environ is None else environ)()
-    except SettingsError as exc:
-        raise ConfigError(f"{source}: ALICE_ environment variables: {exc}") from None
+    environ = os.environ if environ is None else environ
+    variables: dict[str, Any] = {}
+    if setting_variables(environ):  # pydantic-settings (~60 ms of imports) only for some
+        from alice.service.setting_variables import read_setting_variables
+
+        variables = read_setting_variables(environ, source)
     settings = validate(AliceSettings, deep_merge(data, variables), source)
     return settings.simulated() if sim else settings

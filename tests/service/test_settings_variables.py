@@ -8,11 +8,16 @@ pydantic-settings replaced here, as an independent reader of the same names.
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import pytest
 
 from alice.config import env_overrides
 from alice.errors import ConfigError
-from alice.service.settings import SettingVariables, load_settings
+from alice.service.setting_variables import SettingVariables
+from alice.service.settings import load_settings
 
 
 def test_the_process_environment_is_read_unless_an_environment_is_given(
@@ -79,3 +84,27 @@ def test_bad_variables_are_refused_naming_them(environ: dict[str, str], named: s
 def test_variables_without_a_section_are_not_settings() -> None:
     s = load_settings(environ={"ALICE_API_TOKEN": "x" * 32, "ALICE_LOG_LEVEL": "DEBUG"})
     assert s == load_settings(environ={})
+
+
+def test_pydantic_settings_is_imported_only_when_there_are_setting_variables() -> None:
+    """A daemon configured by its file alone does not pay for pydantic-settings' imports
+    (a fresh interpreter each: this one has imported everything already)."""
+    code = (
+        "import sys, json\n"
+        "from alice.service.settings import load_settings\n"
+        "port = load_settings(environ=json.loads(sys.argv[1])).api.port\n"
+        "print(port, 'pydantic_settings' in sys.modules)\n"
+    )
+
+    def run(environ: dict[str, str]) -> str:
+        out = subprocess.run(
+            [sys.executable, "-c", code, json.dumps(environ)],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=120,
+        )
+        return out.stdout.strip()
+
+    assert run({"ALICE_API_TOKEN": "not-a-setting"}) == "8080 False"
+    assert run({"ALICE_API__PORT": "9"}) == "9 True"
