@@ -18,6 +18,11 @@ and at READY the CPU time (user + system) each process of the tree has used so f
 from ``/proc/<pid>/stat``: on a busy machine the wall time is mostly waiting for a core, the
 CPU time is the start-up's own cost.
 The daemon is stopped with SIGTERM after each start; ``--starts`` starts give the median.
+Before the first start alice's bytecode is compiled (``compileall``, as ``pip install`` does
+on the robot) and the daemon may write it: with ``PYTHONDONTWRITEBYTECODE=1`` in the
+environment (as on the development VM) and an editable install, every start would
+otherwise compile alice from source (~0.1–0.2 s of CPU the robot never pays);
+``--source-only`` measures that way.
 The baseline, measured in the same run and the same way, is the time from exec to the end
 of ``import numpy, cv2, zenoh, pydantic`` in a bare interpreter (and its memory): what any
 daemon built on those libraries pays before its own code runs.
@@ -188,12 +193,30 @@ def free_port() -> int:
 EXTRA_ENV: dict[str, str] = {}  # --env: for the daemon only (a lever to try)
 
 
+MEASURE = {"source_only": False}  # --source-only: alice compiled from source at every start
+
+
 def clean_env() -> dict[str, str]:
     """This environment without ALICE_ settings (they would change the defaults)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("ALICE_")}
     env.pop("NOTIFY_SOCKET", None)
     env.pop("WATCHDOG_USEC", None)
+    if not MEASURE["source_only"]:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)  # the robot's install has bytecode
     return env
+
+
+def compile_alice() -> str:
+    """Compile the bytecode of the alice package the daemon imports (``--env PYTHONPATH``
+    may point at another tree), as ``pip install`` does; its directory."""
+    code = (
+        "import alice, compileall, os, sys; d = os.path.dirname(alice.__file__);"
+        " ok = compileall.compile_dir(d, quiet=1); print(d); sys.exit(0 if ok else 1)"
+    )
+    out = subprocess.run(
+        [PY, "-c", code], env=clean_env() | EXTRA_ENV, capture_output=True, text=True, check=True
+    )
+    return out.stdout.strip()
 
 
 def load_average() -> tuple[float, float, float]:
@@ -519,7 +542,8 @@ def report(results: list[PathResult], base: dict[str, Any], meta: dict[str, Any]
     out.append(
         f"machine: {meta['cpus']} CPUs, {meta['machine']}, Python {meta['python']};"
         f" load average (1/5/15 min) {la0[0]:.2f}/{la0[1]:.2f}/{la0[2]:.2f} at the start,"
-        f" {la1[0]:.2f}/{la1[1]:.2f}/{la1[2]:.2f} at the end; {meta['commit']}"
+        f" {la1[0]:.2f}/{la1[1]:.2f}/{la1[2]:.2f} at the end; {meta['commit']};"
+        f" alice bytecode {meta['bytecode']}"
     )
     if meta["env"]:
         out.append("daemon environment: " + " ".join(f"{k}={v}" for k, v in meta["env"].items()))
@@ -555,6 +579,11 @@ def main() -> int:
     parser.add_argument("--log", help="the daemons' output (default: a temporary file)")
     parser.add_argument("--label", help="what was measured (default: git describe of the tree)")
     parser.add_argument(
+        "--source-only",
+        action="store_true",
+        help="no bytecode for alice if PYTHONDONTWRITEBYTECODE is set (the old measurement)",
+    )
+    parser.add_argument(
         "--env",
         action="append",
         default=[],
@@ -569,6 +598,8 @@ def main() -> int:
         EXTRA_ENV[name] = value
     if args.starts < 1 or args.settle_s < 0 or args.soak_s < 0:
         parser.error("--starts must be >= 1 and --settle-s, --soak-s >= 0")
+    MEASURE["source_only"] = args.source_only
+    bytecode = "as the environment has it" if args.source_only else f"compiled: {compile_alice()}"
     paths = ["robot", "sim"] if args.path == "both" else [args.path]
     meta: dict[str, Any] = {
         "cpus": os.cpu_count(),
@@ -577,6 +608,7 @@ def main() -> int:
         "commit": args.label or git_commit(),
         "env": dict(EXTRA_ENV),
         "settle_s": args.settle_s,
+        "bytecode": bytecode,
         "load_before": load_average(),
     }
     with tempfile.TemporaryDirectory(prefix="bench-memory-") as tmp:
