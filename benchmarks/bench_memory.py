@@ -207,14 +207,21 @@ def clean_env() -> dict[str, str]:
 
 
 def compile_alice() -> str:
-    """Compile the bytecode of the alice package the daemon imports (``--env PYTHONPATH``
-    may point at another tree), as ``pip install`` does; its directory."""
+    """Compile the bytecode of the alice package the daemon imports, as ``pip install``
+    does; its directory. (The daemon runs in this script's tree, which comes first on the
+    path of its ``python -m`` and ``-c`` children: to measure another commit, run that
+    tree's copy of this script.)"""
     code = (
         "import alice, compileall, os, sys; d = os.path.dirname(alice.__file__);"
         " ok = compileall.compile_dir(d, quiet=1); print(d); sys.exit(0 if ok else 1)"
     )
     out = subprocess.run(
-        [PY, "-c", code], env=clean_env() | EXTRA_ENV, capture_output=True, text=True, check=True
+        [PY, "-c", code],
+        env=clean_env() | EXTRA_ENV,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=REPO,
     )
     return out.stdout.strip()
 
