@@ -18,6 +18,7 @@ No timing is asserted: every wait is a generous bound on something that must hap
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import os
@@ -220,3 +221,65 @@ def test_the_child_lowers_its_priority_before_it_imports_the_web_stack(
     seen = robot.gate / "nice-at-import"
     wait_until(lambda: seen.exists() and seen.read_text(), WAIT_S, "the child's imports")
     assert int(seen.read_text()) == max(7, os.getpriority(os.PRIO_PROCESS, 0))  # never lower
+
+
+async def test_a_child_that_does_not_serve_in_time_is_killed_and_replaced(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """``ApiProcess`` itself, with real children: the first is held before its imports past
+    ``start_timeout_s``; it is killed, reported and replaced, and the replacement serves."""
+    from typing import cast
+
+    from pydantic import SecretStr
+
+    from alice.api.access import resolve_token
+    from alice.api.listen import bind_api_socket
+    from alice.api.models import ApiSettings
+    from alice.api.process import ApiProcess
+    from alice.control import RobotControl
+
+    gate, hook = tmp_path / "gate", tmp_path / "hook"
+    gate.mkdir()
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(HOOK, encoding="utf-8")
+    (gate / "hold").touch()
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(hook), os.environ.get("PYTHONPATH", "")]))
+    monkeypatch.setenv(GATE_VAR, str(gate))
+    settings = ApiSettings(port=0, token=SecretStr(TOKEN), process_nice=0)
+    listen = bind_api_socket(settings)
+    # no call reaches the robot here: the children only say hello
+    process = ApiProcess(
+        cast(RobotControl, object()), settings, resolve_token(settings), listen, start_timeout_s=1.0
+    )
+    process.launch()
+    first = process.pid
+    watching = asyncio.create_task(process.run())
+    try:
+        deadline_s = time.monotonic() + WAIT_S
+        killed = f"process {first} did not serve within 1 s; killing it"
+        while killed not in caplog.text and time.monotonic() < deadline_s:
+            await asyncio.sleep(0.02)
+        assert killed in caplog.text, process.detail
+        # its replacement (after a 0.5 s back-off) gets all the time it needs, and no hold
+        process.start_timeout_s = WAIT_S
+        (gate / "hold").unlink()
+        while process.restarts == 0 and time.monotonic() < deadline_s:
+            await asyncio.sleep(0.05)
+        assert process.restarts == 1, process.detail
+        assert "did not serve within 1 s: it was killed by SIGKILL; starting another" in (
+            caplog.text
+        )
+        while not process.serving and time.monotonic() < deadline_s:
+            await asyncio.sleep(0.05)
+        assert process.serving, process.detail
+        assert process.pid != first
+        assert (
+            f"(the last one, process {first}, did not serve within 1 s: it was killed by SIGKILL)"
+            in process.component().detail
+        ), process.component().detail
+    finally:
+        await process.stop(10)
+        watching.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await watching
+        listen.close()
