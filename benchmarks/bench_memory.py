@@ -15,8 +15,10 @@ robot, the devices are set):
 Each start execs ``alice run`` with ``NOTIFY_SOCKET`` set to a unix datagram socket this
 script listens on; READY is the time from just before the exec to the ``READY=1`` datagram,
 and at READY the CPU time (user + system) each process of the tree has used so far is read
-from ``/proc/<pid>/stat``: on a busy machine the wall time is mostly waiting for a core, the
-CPU time is the start-up's own cost.
+from ``/proc/<pid>/stat``, then ``GET /health`` is sent and the time from the exec to its
+answer is "API answers" (READY does not wait for the API process to serve: the request
+waits in the socket's backlog until it does). On a busy machine the wall time is mostly
+waiting for a core; the CPU time is the start-up's own cost.
 The daemon is stopped with SIGTERM after each start; ``--starts`` starts give the median.
 Before the first start alice's bytecode is compiled (``compileall``, as ``pip install`` does
 on the robot) and the daemon may write it: with ``PYTHONDONTWRITEBYTECODE=1`` in the
@@ -44,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import http.client
 import json
 import os
 import platform
@@ -252,7 +255,7 @@ def helper_process(argv: list[str], log: IO[str]) -> Iterator[tuple[subprocess.P
                 proc.wait()
 
 
-def write_config(work: Path, camera_url: str | None, pic_path: str | None) -> Path:
+def write_config(work: Path, camera_url: str | None, pic_path: str | None, api_port: int) -> Path:
     """Default settings but for ports, the state directory and (robot) the devices."""
     lines = []
     if camera_url is not None and pic_path is not None:
@@ -268,7 +271,7 @@ def write_config(work: Path, camera_url: str | None, pic_path: str | None) -> Pa
         ]
     lines += [
         "[api]",
-        "port = 0",
+        f"port = {api_port}",
         "",
         "[telemetry.zenoh]",
         f'listen = ["tcp/127.0.0.1:{free_port()}"]',
@@ -285,6 +288,7 @@ def write_config(work: Path, camera_url: str | None, pic_path: str | None) -> Pa
 @dataclass
 class Start:
     ready_s: float
+    api_answer_s: float  # exec → the answer to a GET /health sent at READY
     exit_status: int | None
     cpu_at_ready_s: dict[str, float]  # CPU (user + system) each role had used by READY
 
@@ -318,9 +322,20 @@ class Notified:
             self.path.unlink()
 
 
+def api_answered(port: int) -> float:
+    """monotonic time at which ``GET /health`` sent now was answered (any HTTP status)."""
+    connection = http.client.HTTPConnection("127.0.0.1", port, timeout=READY_TIMEOUT_S)
+    try:
+        connection.request("GET", "/health")
+        connection.getresponse().read()
+    finally:
+        connection.close()
+    return time.monotonic()
+
+
 def start_daemon(
-    config: Path, notify: Notified, log: IO[str], sim: bool
-) -> tuple[subprocess.Popen[bytes], float, dict[str, float]]:
+    config: Path, notify: Notified, log: IO[str], sim: bool, api_port: int
+) -> tuple[subprocess.Popen[bytes], float, dict[str, float], float]:
     env = clean_env() | EXTRA_ENV
     env["NOTIFY_SOCKET"] = str(notify.path)
     # bin/alice as systemd's ExecStart runs it (deploy/alice.service), by this interpreter
@@ -332,7 +347,8 @@ def start_daemon(
         argv, env=env, stdout=log, stderr=log, stdin=subprocess.DEVNULL, cwd=REPO
     )
     ready_t = notify.wait_for("READY=1", t0 + READY_TIMEOUT_S, proc)
-    return proc, ready_t - t0, tree_cpu_s(proc.pid)
+    cpu = tree_cpu_s(proc.pid)
+    return proc, ready_t - t0, cpu, api_answered(api_port) - t0
 
 
 def stop_daemon(proc: subprocess.Popen[bytes]) -> int | None:
@@ -406,6 +422,7 @@ class PathResult:
             "command": self.command,
             "starts": [asdict(s) for s in self.starts],
             "ready_median_s": self.ready_median_s,
+            "api_answer_median_s": statistics.median(s.api_answer_s for s in self.starts),
             "cpu_at_ready_median_s": self.cpu_median_s(),
             "processes": [
                 {
@@ -437,7 +454,8 @@ def measure_path(path: str, args: argparse.Namespace, work: Path, log: IO[str]) 
                     log,
                 )
             )
-        config = write_config(work, camera_url, pic_path)
+        api_port = free_port()
+        config = write_config(work, camera_url, pic_path, api_port)
         command = f"alice run --config alice.toml{' --sim' if sim else ''}"
         if not sim:
             command += (
@@ -447,16 +465,16 @@ def measure_path(path: str, args: argparse.Namespace, work: Path, log: IO[str]) 
         notify = Notified(work / "notify.sock")
         stack.callback(notify.close)
         for k in range(args.starts):
-            proc, ready_s, cpu = start_daemon(config, notify, log, sim)
+            proc, ready_s, cpu, api_s = start_daemon(config, notify, log, sim, api_port)
             last = k == args.starts - 1
             try:
                 if last:
                     observe(proc.pid, result, args)
             finally:
                 status = stop_daemon(proc)
-            result.starts.append(Start(ready_s, status, cpu))
+            result.starts.append(Start(ready_s, api_s, status, cpu))
             print(
-                f"  {path} start {k + 1}: READY {ready_s:.3f} s,"
+                f"  {path} start {k + 1}: READY {ready_s:.3f} s, API answers {api_s:.3f} s,"
                 f" CPU by READY {sum(cpu.values()):.2f} s, exit {status}",
                 flush=True,
             )
@@ -535,6 +553,12 @@ def report(results: list[PathResult], base: dict[str, Any], meta: dict[str, Any]
         out.append(
             f"READY (exec → READY=1), median of {len(r.starts)}: {r.ready_median_s:.2f} s"
             f" ({readies})"
+        )
+        answers = ", ".join(f"{s.api_answer_s:.2f}" for s in r.starts)
+        api_median = statistics.median(s.api_answer_s for s in r.starts)
+        out.append(
+            f"API answers a GET /health sent at READY (exec → answer), median: {api_median:.2f} s"
+            f" ({answers})"
         )
         cpu = r.cpu_median_s()
         parts = ", ".join(f"{k} {v:.2f}" for k, v in cpu.items() if k != "total")
