@@ -1,17 +1,18 @@
 """``python -m alice.api.child``: the control API's own process (started by
 ``alice.api.process.ApiProcess``, never by hand).
 
-It takes the nice value ``[api] process_nice`` first (``--nice``: the imports of the web
-stack that follow yield the CPU to the daemon's own start-up), inherits the daemon's
-listening socket (``--listen-fd``) and its end of the control channel (``--channel-fd``),
-reads its settings and token from the channel, names itself ``alice-api`` for
-``ps``/``top``, and serves the same app as the thread design over an
-``alice.api.ipc.RemoteControl`` (whose ping tells the daemon that this process's event loop
-is alive). It ends on SIGTERM (uvicorn's graceful shutdown), ignores SIGINT (a Ctrl-C in the
-terminal reaches the whole process group; the daemon stops its child itself, in order), and
-dies with the daemon (``PR_SET_PDEATHSIG`` = SIGKILL, and a thread that watches the parent's
-pid in case the parent went before the request was made). It imports no numpy, OpenCV or
-Zenoh at start (a template upload loads OpenCV and numpy on first use).
+It inherits the daemon's listening socket (``--listen-fd``) and its end of the control
+channel (``--channel-fd``), reads its settings and token from the channel, takes the nice
+value ``[api] process_nice``, names itself ``alice-api`` for ``ps``/``top``, and serves the
+same app as the thread design over an ``alice.api.ipc.RemoteControl`` (whose ping tells the
+daemon that this process's event loop is alive). It ends on SIGTERM
+(uvicorn's graceful shutdown), ignores SIGINT (a Ctrl-C in the terminal reaches the whole
+process group; the daemon stops its child itself, in order), and dies with the daemon
+(``PR_SET_PDEATHSIG`` = SIGKILL, and a thread that watches the parent's pid in case the
+parent went before the request was made). It imports no numpy, OpenCV or Zenoh at start (a
+template upload loads OpenCV and numpy on first use). The nice value is taken after its
+imports, not before: on a machine busy with other work, imports at nice 10 wait behind all
+of it while clients wait in the backlog (READY does not wait for this process).
 """
 
 from __future__ import annotations
@@ -28,6 +29,12 @@ import sys
 import threading
 import time
 
+import uvloop
+
+from alice.api.app import create_app
+from alice.api.ipc import FrameReader, RemoteControl
+from alice.api.process import ChildConfig
+from alice.api.server import build_server
 from alice.journal import configure_logging
 from alice.threads import name_os_thread
 
@@ -55,12 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m alice.api.child")
     parser.add_argument("--listen-fd", type=int, required=True)
     parser.add_argument("--channel-fd", type=int, required=True)
-    parser.add_argument("--nice", type=int, default=0, help="[api] process_nice")
     args = parser.parse_args(argv)
-    # Linux nice is per thread: set it before any thread starts, so that all inherit it; and
-    # before the imports below, so that they yield the CPU to the daemon's own start-up
-    if args.nice > os.getpriority(os.PRIO_PROCESS, 0):  # the value itself; never lower
-        os.setpriority(os.PRIO_PROCESS, 0, args.nice)
     name_os_thread(PROCESS_NAME)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     configure_logging(  # <N> priority prefixes when stderr is the journal
@@ -69,20 +71,13 @@ def main(argv: list[str] | None = None) -> int:
     channel = socket.socket(fileno=args.channel_fd)
     listen = socket.socket(fileno=args.listen_fd)
     channel.settimeout(30)
-    return _serve(channel, listen)
-
-
-def _serve(channel: socket.socket, listen: socket.socket) -> int:
-    import uvloop
-
-    from alice.api.app import create_app
-    from alice.api.ipc import FrameReader, RemoteControl
-    from alice.api.process import ChildConfig
-    from alice.api.server import build_server
-
     head, _ = FrameReader(channel).frame()
     config = ChildConfig.from_wire(head)
     settings = config.settings
+    # Linux nice is per thread: set it before any thread starts, so that all inherit it
+    inherited = os.getpriority(os.PRIO_PROCESS, 0)
+    if settings.process_nice > inherited:  # the value itself, as thread_nice; never lower
+        os.setpriority(os.PRIO_PROCESS, 0, settings.process_nice)
     _die_with(config.parent_pid)
     if settings.switch_interval_ms > 0:
         sys.setswitchinterval(settings.switch_interval_ms / 1e3)

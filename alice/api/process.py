@@ -2,10 +2,9 @@
 
 The daemon binds the listening socket (a port in use fails before READY), then
 :class:`ApiProcess` starts ``python -m alice.api.child`` — a fresh interpreter (fork + exec,
-never a bare fork of the threaded daemon) that lowers its own priority first (``[api]
-process_nice``, on its command line: its imports yield to the daemon's start-up), inherits
-the socket and one end of a unix socket pair, receives its settings and token over the
-pair, builds the same FastAPI app (``create_app``, ``build_server``) over
+never a bare fork of the threaded daemon) that inherits the socket and one end of a unix
+socket pair, receives its settings and token over the pair, lowers its own priority
+(``[api] process_nice``), builds the same FastAPI app (``create_app``, ``build_server``) over
 an ``alice.api.ipc.RemoteControl`` and serves. The daemon's end of the pair is read on the
 control loop by an ``alice.api.ipc.ControlEndpoint``: only the child parses HTTP.
 
@@ -214,8 +213,6 @@ class ApiProcess:
                 str(fds[0]),
                 "--channel-fd",
                 str(fds[1]),
-                "--nice",  # taken before its imports: the daemon's start-up goes first
-                str(self.settings.process_nice),
             ]
             # From the daemon's main thread: PR_SET_PDEATHSIG fires when the *thread* that
             # started the child ends, and this one lives as long as the daemon.

@@ -9,9 +9,7 @@ child is held or failed by a ``sitecustomize`` module this test alone puts on
 only in the API child (``alice.api.child`` on its command line), by files in a directory:
 
 * ``hold``: the child waits, before any of its imports, until the file is removed;
-* ``fail``: the child removes the file and exits with status 3 (so only the first fails);
-* ``nice-at-import`` is written with the child's nice value when it starts importing the
-  web stack (``alice.api.app``).
+* ``fail``: the child removes the file and exits with status 3 (so only the first fails).
 
 No timing is asserted: every wait is a generous bound on something that must happen.
 """
@@ -50,17 +48,6 @@ if _gate and "alice.api.child" in sys.orig_argv:
     _deadline = time.monotonic() + 120
     while os.path.exists(os.path.join(_gate, "hold")) and time.monotonic() < _deadline:
         time.sleep(0.02)
-
-    class _NiceAtImport:
-        @staticmethod
-        def find_spec(name, path=None, target=None):
-            if name == "alice.api.app":
-                nice = os.getpriority(os.PRIO_PROCESS, 0)
-                with open(os.path.join(_gate, "nice-at-import"), "w") as f:
-                    f.write(str(nice))
-            return None
-
-    sys.meta_path.insert(0, _NiceAtImport)
 '''
 READY_WAIT_S = 60.0  # the daemon's own start-up on a busy VM; the held child is not in it
 WAIT_S = 60.0
@@ -209,18 +196,6 @@ def test_a_child_that_fails_to_start_is_reported_and_replaced(
     ), api
     assert re.search(r"\b1 restarts\b", api["detail"]), api
     assert robot.robot.proc.poll() is None
-
-
-def test_the_child_lowers_its_priority_before_it_imports_the_web_stack(
-    tmp_path: Path, gated: list[Gated]
-) -> None:
-    """Its imports (~0.8 s of CPU) yield to the daemon's start-up on a busy core."""
-    robot = Gated(tmp_path, "nice", ALICE_API__PROCESS_NICE="7")
-    gated.append(robot)
-    robot.wait_ready()
-    seen = robot.gate / "nice-at-import"
-    wait_until(lambda: seen.exists() and seen.read_text(), WAIT_S, "the child's imports")
-    assert int(seen.read_text()) == max(7, os.getpriority(os.PRIO_PROCESS, 0))  # never lower
 
 
 async def test_a_child_that_does_not_serve_in_time_is_killed_and_replaced(
