@@ -25,6 +25,8 @@ from dataclasses import dataclass, field
 import httpx
 import pytest
 
+from tests.api_answers import api_answers
+
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 TOKEN = "hostile-token-0123456789abcdef"
@@ -93,6 +95,7 @@ directory = "{tmp / "state"}"
         for line in list(log):
             if match := READY.search(line):
                 port = int(match.group(1))
+                api_answers(port)  # READY does not wait for the API process
         time.sleep(0.05)
     yield Daemon(port, proc, log)
     proc.send_signal(signal.SIGTERM)

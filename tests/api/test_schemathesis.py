@@ -47,6 +47,8 @@ from hypothesis import strategies as st
 from schemathesis import Case, GenerationMode
 from schemathesis.checks import CHECKS, load_all_checks
 
+from tests.api_answers import api_answers
+
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 TOKEN = "schemathesis-token-0123456789"
@@ -119,6 +121,7 @@ directory = "{tmp / "state"}"
         assert time.monotonic() < deadline, "daemon did not start:\n" + "".join(running.log)
         for line in list(running.log):
             if match := READY.search(line):
+                api_answers(int(match.group(1)))  # READY does not wait for the API process
                 running.url = f"http://127.0.0.1:{match.group(1)}"
         time.sleep(0.05)
     yield running

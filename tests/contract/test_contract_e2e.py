@@ -30,6 +30,8 @@ import jsonschema
 import pytest
 import zenoh
 
+from tests.api_answers import api_answers
+
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 
 ROBOT = "contract-e2e"
@@ -163,6 +165,7 @@ def test_a_reader_knowing_only_the_published_schemas_validates_every_record(
     monitor_command = robot.banner_line("watch it")
     assert f"--connect {endpoint}" in monitor_command  # not the default: the banner says so
     robot.banner_line("control API")
+    api_answers(api_port)  # READY does not wait for the API process: a request waits for it
 
     session = plain_session(endpoint)
     try:

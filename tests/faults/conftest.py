@@ -39,6 +39,8 @@ from typing import Any, TypeVar
 import httpx
 import pytest
 
+from tests.api_answers import api_answers
+
 HERE = Path(__file__).resolve().parent
 TOKEN = "faults-token-0123456789abcdef"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -290,6 +292,7 @@ class AliceService:
             return None
 
         self.port = wait_until(ready, timeout_s, "alice run to print its control API", 0.05)
+        api_answers(self.port, timeout_s)  # READY does not wait for the API process
         if self.http is not None:
             self.http.close()
         self.http = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=10.0)

@@ -2,7 +2,8 @@
 
 ``SimRobot`` starts the daemon with its own robot id, API port, Zenoh endpoints and store
 (``ALICE_<SECTION>__<KEY>`` variables), in its own process group so that its coverage worker
-goes with it at teardown; it is ready when it prints its control API URL.
+goes with it at teardown; it is ready when it has printed its control API URL (at READY)
+and the API answers.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from pathlib import Path
 from typing import TypeVar
 
 import pytest
+
+from tests.api_answers import api_answers
 
 READY_RE = re.compile(r"control API\s+http://127\.0\.0\.1:(\d+)")
 START_TIMEOUT_S = 60.0  # the VM is shared and noisy
@@ -108,6 +111,7 @@ class SimRobot:
             return bool(READY_RE.search(self.output.text()))
 
         wait_until(ready, START_TIMEOUT_S, f"robot {self.robot_id} to start")
+        api_answers(self.api_port)
         return self
 
     @property

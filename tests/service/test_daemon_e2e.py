@@ -36,6 +36,7 @@ from alice.telemetry.schema import (
     check_schema,
 )
 from alice.telemetry.zenoh_config import ZenohSettings, open_session
+from tests.api_answers import api_answers
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 
@@ -131,7 +132,10 @@ class Daemon:
             while True:
                 for line in self.stdout:
                     if match := READY_RE.search(line):
-                        return int(match.group(1))
+                        port = int(match.group(1))
+                        # READY does not wait for the API process: a request waits for it
+                        await asyncio.to_thread(api_answers, port)
+                        return port
                 if self.proc.returncode is not None:
                     raise AssertionError("daemon exited early:\n" + "".join(self.stderr))
                 await asyncio.sleep(0.05)
