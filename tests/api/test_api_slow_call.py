@@ -40,6 +40,7 @@ from alice.service.notify import SystemdNotifier
 from alice.service.robot import Robot
 from alice.service.settings import AliceSettings
 from alice.telemetry.publisher import telemetry_sink
+from tests.api_answers import api_answers
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
@@ -87,8 +88,10 @@ async def served(tmp_path: Path) -> AsyncIterator[Served]:
         listen = bind_api_socket(api)
         process = ApiProcess(robot, api, resolve_token(api), listen)
         robot.extra_components["api"] = process.component
-        await process.start()
+        process.launch()
         supervisor = asyncio.create_task(process.run())
+        # launch() does not wait for the child to serve: one request waits for it
+        await asyncio.to_thread(api_answers, listen.getsockname()[1])
         try:
             yield Served(f"http://127.0.0.1:{listen.getsockname()[1]}", robot, preparing)
         finally:
