@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import httpx
 
-START_TIMEOUT_S = 60.0  # a new API process imports FastAPI and uvicorn on a busy VM
+START_TIMEOUT_S = 120.0  # a new API process imports FastAPI and uvicorn on a busy VM
 
 
-def api_answers(port: int, timeout_s: float = START_TIMEOUT_S) -> None:
-    """Until the control API on ``port`` answers ``GET /health`` (any HTTP status)."""
-    httpx.get(f"http://127.0.0.1:{port}/health", timeout=timeout_s)
+def api_answers(port: int, timeout_s: float = START_TIMEOUT_S) -> httpx.Response:
+    """The answer (any HTTP status) of the control API on ``port`` to ``GET /health``."""
+    return httpx.get(f"http://127.0.0.1:{port}/health", timeout=timeout_s)

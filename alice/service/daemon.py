@@ -298,7 +298,8 @@ def describe(graph: TaskGraph, settings: AliceSettings) -> str:
 
 
 async def _cancelled(task: asyncio.Task[None]) -> None:
-    """``task`` ended: cancelled if it still runs (its own error is the caller's to tell)."""
+    """Cancel ``task`` if it still runs and wait for it to end (an error it raised was
+    already the caller's to report: this only tidies up after a failed start)."""
     if not task.done():
         task.cancel()
     with contextlib.suppress(asyncio.CancelledError, Exception):

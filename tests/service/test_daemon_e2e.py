@@ -128,17 +128,18 @@ class Daemon:
             asyncio.create_task(self._read(self.proc.stdout, self.stdout)),
             asyncio.create_task(self._read(self.proc.stderr, self.stderr)),
         ]
+        port = None
         async with asyncio.timeout(40):
-            while True:
+            while port is None:
                 for line in self.stdout:
                     if match := READY_RE.search(line):
                         port = int(match.group(1))
-                        # READY does not wait for the API process: a request waits for it
-                        await asyncio.to_thread(api_answers, port)
-                        return port
                 if self.proc.returncode is not None:
                     raise AssertionError("daemon exited early:\n" + "".join(self.stderr))
                 await asyncio.sleep(0.05)
+        # READY does not wait for the API process: a request waits for it
+        await asyncio.to_thread(api_answers, port)
+        return port
 
     @staticmethod
     async def _read(stream: asyncio.StreamReader, into: list[str]) -> None:

@@ -24,8 +24,9 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import pytest
+
+from tests.api_answers import api_answers
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
@@ -172,7 +173,7 @@ def running_daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[i
         assert ready, f"no READY=1 from the daemon (exit {proc.poll()})"
         # READY comes once the API's socket listens; its process may still be importing.
         # Its modules are read once it serves: any answer to a request sent now says so.
-        httpx.get(f"http://127.0.0.1:{port}/health", timeout=60)
+        api_answers(port)
         yield proc.pid, dump_dir
     finally:
         if proc.poll() is None:

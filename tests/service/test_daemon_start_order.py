@@ -22,9 +22,9 @@ import sys
 import time
 from pathlib import Path
 
-import httpx
 import pytest
 
+from tests.api_answers import api_answers
 from tests.monitor.conftest import free_port, wait_until
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
@@ -91,7 +91,7 @@ def test_the_devices_open_while_the_coverage_worker_starts_and_ready_waits_for_i
         wait_until((gate / "held").exists, WAIT_S, "the coverage worker to start")
         # held at its start-up: the devices and Zenoh open all the same
         wait_until(lambda: accepts(zenoh_port), WAIT_S, "Zenoh to listen (devices opened)")
-        answer = httpx.get(f"http://127.0.0.1:{api_port}/health", timeout=WAIT_S)
+        answer = api_answers(api_port)
         assert answer.status_code in (200, 503), answer.text  # the daemon's loop answers
         assert proc.poll() is None
         assert not [d for d in datagrams(notify) if "READY=1" in d.split("\n")]

@@ -26,6 +26,7 @@ import httpx
 import pytest
 
 from alice.service.shutdown import ExitStatus, ShutdownReport
+from tests.api_answers import api_answers
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]
 
@@ -112,6 +113,7 @@ directory = "{state}"
         return int(found[0].group(1)) if found else None
 
     port = wait_until(ready, 60, "the daemon's READY line")
+    api_answers(port)  # READY does not wait for the API process: a request waits for it
     return proc, lines, port
 
 
