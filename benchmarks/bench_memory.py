@@ -15,9 +15,16 @@ robot, the devices are set):
 Each start execs ``alice run`` with ``NOTIFY_SOCKET`` set to a unix datagram socket this
 script listens on; READY is the time from just before the exec to the ``READY=1`` datagram,
 and at READY the CPU time (user + system) each process of the tree has used so far is read
-from ``/proc/<pid>/stat``: on a busy machine the wall time is mostly waiting for a core, the
-CPU time is the start-up's own cost.
+from ``/proc/<pid>/stat``, then ``GET /health`` is sent and the time from the exec to its
+answer is "API answers" (READY does not wait for the API process to serve: the request
+waits in the socket's backlog until it does). On a busy machine the wall time is mostly
+waiting for a core; the CPU time is the start-up's own cost.
 The daemon is stopped with SIGTERM after each start; ``--starts`` starts give the median.
+Before the first start alice's bytecode is compiled (``compileall``, as ``pip install`` does
+on the robot) and the daemon may write it: with ``PYTHONDONTWRITEBYTECODE=1`` in the
+environment (as on the development VM) and an editable install, every start would
+otherwise compile alice from source (~0.1–0.2 s of CPU the robot never pays);
+``--source-only`` measures that way.
 The baseline, measured in the same run and the same way, is the time from exec to the end
 of ``import numpy, cv2, zenoh, pydantic`` in a bare interpreter (and its memory): what any
 daemon built on those libraries pays before its own code runs.
@@ -39,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import http.client
 import json
 import os
 import platform
@@ -188,12 +196,37 @@ def free_port() -> int:
 EXTRA_ENV: dict[str, str] = {}  # --env: for the daemon only (a lever to try)
 
 
+MEASURE = {"source_only": False}  # --source-only: alice compiled from source at every start
+
+
 def clean_env() -> dict[str, str]:
     """This environment without ALICE_ settings (they would change the defaults)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("ALICE_")}
     env.pop("NOTIFY_SOCKET", None)
     env.pop("WATCHDOG_USEC", None)
+    if not MEASURE["source_only"]:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)  # the robot's install has bytecode
     return env
+
+
+def compile_alice() -> str:
+    """Compile the bytecode of the alice package the daemon imports, as ``pip install``
+    does; its directory. (The daemon runs in this script's tree, which comes first on the
+    path of its ``python -m`` and ``-c`` children: to measure another commit, run that
+    tree's copy of this script.)"""
+    code = (
+        "import alice, compileall, os, sys; d = os.path.dirname(alice.__file__);"
+        " ok = compileall.compile_dir(d, quiet=1); print(d); sys.exit(0 if ok else 1)"
+    )
+    out = subprocess.run(
+        [PY, "-c", code],
+        env=clean_env() | EXTRA_ENV,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=REPO,
+    )
+    return out.stdout.strip()
 
 
 def load_average() -> tuple[float, float, float]:
@@ -222,7 +255,7 @@ def helper_process(argv: list[str], log: IO[str]) -> Iterator[tuple[subprocess.P
                 proc.wait()
 
 
-def write_config(work: Path, camera_url: str | None, pic_path: str | None) -> Path:
+def write_config(work: Path, camera_url: str | None, pic_path: str | None, api_port: int) -> Path:
     """Default settings but for ports, the state directory and (robot) the devices."""
     lines = []
     if camera_url is not None and pic_path is not None:
@@ -238,7 +271,7 @@ def write_config(work: Path, camera_url: str | None, pic_path: str | None) -> Pa
         ]
     lines += [
         "[api]",
-        "port = 0",
+        f"port = {api_port}",
         "",
         "[telemetry.zenoh]",
         f'listen = ["tcp/127.0.0.1:{free_port()}"]',
@@ -255,6 +288,7 @@ def write_config(work: Path, camera_url: str | None, pic_path: str | None) -> Pa
 @dataclass
 class Start:
     ready_s: float
+    api_answer_s: float  # exec → the answer to a GET /health sent at READY
     exit_status: int | None
     cpu_at_ready_s: dict[str, float]  # CPU (user + system) each role had used by READY
 
@@ -289,13 +323,26 @@ class Notified:
             self.path.unlink()
 
 
+def api_answered(port: int) -> float:
+    """monotonic time at which ``GET /health`` sent now was answered (any HTTP status)."""
+    connection = http.client.HTTPConnection("127.0.0.1", port, timeout=READY_TIMEOUT_S)
+    try:
+        connection.request("GET", "/health")
+        connection.getresponse().read()
+    finally:
+        connection.close()
+    return time.monotonic()
+
+
 def start_daemon(
     config: Path,
     notify: Notified,
     log: IO[str],
     sim: bool,
+    api_port: int,
+    *,
     ready_timeout_s: float = READY_TIMEOUT_S,
-) -> tuple[subprocess.Popen[bytes], float, dict[str, float]]:
+) -> tuple[subprocess.Popen[bytes], float, dict[str, float], float]:
     env = clean_env() | EXTRA_ENV
     env["NOTIFY_SOCKET"] = str(notify.path)
     # bin/alice as systemd's ExecStart runs it (deploy/alice.service), by this interpreter
@@ -307,7 +354,8 @@ def start_daemon(
         argv, env=env, stdout=log, stderr=log, stdin=subprocess.DEVNULL, cwd=REPO
     )
     ready_t = notify.wait_for("READY=1", t0 + ready_timeout_s, proc)
-    return proc, ready_t - t0, tree_cpu_s(proc.pid)
+    cpu = tree_cpu_s(proc.pid)
+    return proc, ready_t - t0, cpu, api_answered(api_port) - t0
 
 
 def stop_daemon(proc: subprocess.Popen[bytes]) -> int | None:
@@ -381,6 +429,7 @@ class PathResult:
             "command": self.command,
             "starts": [asdict(s) for s in self.starts],
             "ready_median_s": self.ready_median_s,
+            "api_answer_median_s": statistics.median(s.api_answer_s for s in self.starts),
             "cpu_at_ready_median_s": self.cpu_median_s(),
             "processes": [
                 {
@@ -412,7 +461,8 @@ def measure_path(path: str, args: argparse.Namespace, work: Path, log: IO[str]) 
                     log,
                 )
             )
-        config = write_config(work, camera_url, pic_path)
+        api_port = free_port()
+        config = write_config(work, camera_url, pic_path, api_port)
         command = f"alice run --config alice.toml{' --sim' if sim else ''}"
         if not sim:
             command += (
@@ -422,16 +472,18 @@ def measure_path(path: str, args: argparse.Namespace, work: Path, log: IO[str]) 
         notify = Notified(work / "notify.sock")
         stack.callback(notify.close)
         for k in range(args.starts):
-            proc, ready_s, cpu = start_daemon(config, notify, log, sim, args.ready_timeout_s)
+            proc, ready_s, cpu, api_s = start_daemon(
+                config, notify, log, sim, api_port, ready_timeout_s=args.ready_timeout_s
+            )
             last = k == args.starts - 1
             try:
                 if last:
                     observe(proc.pid, result, args)
             finally:
                 status = stop_daemon(proc)
-            result.starts.append(Start(ready_s, status, cpu))
+            result.starts.append(Start(ready_s, api_s, status, cpu))
             print(
-                f"  {path} start {k + 1}: READY {ready_s:.3f} s,"
+                f"  {path} start {k + 1}: READY {ready_s:.3f} s, API answers {api_s:.3f} s,"
                 f" CPU by READY {sum(cpu.values()):.2f} s, exit {status}",
                 flush=True,
             )
@@ -511,6 +563,12 @@ def report(results: list[PathResult], base: dict[str, Any], meta: dict[str, Any]
             f"READY (exec → READY=1), median of {len(r.starts)}: {r.ready_median_s:.2f} s"
             f" ({readies})"
         )
+        answers = ", ".join(f"{s.api_answer_s:.2f}" for s in r.starts)
+        api_median = statistics.median(s.api_answer_s for s in r.starts)
+        out.append(
+            f"API answers a GET /health sent at READY (exec → answer), median: {api_median:.2f} s"
+            f" ({answers})"
+        )
         cpu = r.cpu_median_s()
         parts = ", ".join(f"{k} {v:.2f}" for k, v in cpu.items() if k != "total")
         out.append(f"CPU used by READY (user + system), median: {cpu['total']:.2f} s ({parts})")
@@ -524,7 +582,8 @@ def report(results: list[PathResult], base: dict[str, Any], meta: dict[str, Any]
     out.append(
         f"machine: {meta['cpus']} CPUs, {meta['machine']}, Python {meta['python']};"
         f" load average (1/5/15 min) {la0[0]:.2f}/{la0[1]:.2f}/{la0[2]:.2f} at the start,"
-        f" {la1[0]:.2f}/{la1[1]:.2f}/{la1[2]:.2f} at the end; {meta['commit']}"
+        f" {la1[0]:.2f}/{la1[1]:.2f}/{la1[2]:.2f} at the end; {meta['commit']};"
+        f" alice bytecode {meta['bytecode']}"
     )
     if meta["env"]:
         out.append("daemon environment: " + " ".join(f"{k}={v}" for k, v in meta["env"].items()))
@@ -566,6 +625,11 @@ def main() -> int:
     parser.add_argument("--log", help="the daemons' output (default: a temporary file)")
     parser.add_argument("--label", help="what was measured (default: git describe of the tree)")
     parser.add_argument(
+        "--source-only",
+        action="store_true",
+        help="no bytecode for alice if PYTHONDONTWRITEBYTECODE is set (the old measurement)",
+    )
+    parser.add_argument(
         "--env",
         action="append",
         default=[],
@@ -580,6 +644,8 @@ def main() -> int:
         EXTRA_ENV[name] = value
     if args.starts < 1 or args.settle_s < 0 or args.soak_s < 0:
         parser.error("--starts must be >= 1 and --settle-s, --soak-s >= 0")
+    MEASURE["source_only"] = args.source_only
+    bytecode = "as the environment has it" if args.source_only else f"compiled: {compile_alice()}"
     paths = ["robot", "sim"] if args.path == "both" else [args.path]
     meta: dict[str, Any] = {
         "cpus": os.cpu_count(),
@@ -588,6 +654,7 @@ def main() -> int:
         "commit": args.label or git_commit(),
         "env": dict(EXTRA_ENV),
         "settle_s": args.settle_s,
+        "bytecode": bytecode,
         "load_before": load_average(),
     }
     with tempfile.TemporaryDirectory(prefix="bench-memory-") as tmp:

@@ -9,7 +9,10 @@ daemon that this process's event loop is alive). It ends on SIGTERM
 (uvicorn's graceful shutdown), ignores SIGINT (a Ctrl-C in the terminal reaches the whole
 process group; the daemon stops its child itself, in order), and dies with the daemon
 (``PR_SET_PDEATHSIG`` = SIGKILL, and a thread that watches the parent's pid in case the
-parent went before the request was made).
+parent went before the request was made). It imports no numpy, OpenCV or Zenoh at start (a
+template upload loads OpenCV and numpy on first use). The nice value is taken after its
+imports, not before: on a machine busy with other work, imports at nice 10 wait behind all
+of it while clients wait in the backlog (READY does not wait for this process).
 """
 
 from __future__ import annotations
