@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/bench_coverage.py [--seconds 4] [--rows 2000]
 
-1. Pool start (first worker, and a replacement after SIGKILL) for forkserver, fork, spawn.
+1. Pool start (first worker, and a replacement after SIGKILL) for process (the default),
+   forkserver, fork, spawn.
 2. Warm round trip of one ethogram (default 2000 rows = every 5th step of T_max) to ν̄.
 3. Lateness of a 20 ms absolute-deadline loop (the servo cycle's shape) for ``--seconds``
    each: with no updates (baseline), with a worker update every 100 ms (20× the service's
@@ -27,11 +28,12 @@ import numpy as np
 
 from alice.learning.rough_sets import CoverageRequest, compute_nu_bar
 from alice.service.coverage import (
+    CoveragePool,
     CoverageSettings,
     CoverageUpdater,
     CoverageWorkerError,
-    ProcessCoveragePool,
     StartMethod,
+    coverage_pool,
 )
 
 PERIOD_S = 0.020
@@ -56,7 +58,7 @@ def quantile(values: list[float], q: float) -> float:
 
 async def start_costs(method: StartMethod, repeats: int) -> tuple[float, float]:
     """(first start, median replacement) in ms."""
-    pool = ProcessCoveragePool(method)
+    pool = coverage_pool(CoverageSettings(start_method=method, worker_nice=0))
     t0 = time.perf_counter()
     await pool.start()
     first_ms = (time.perf_counter() - t0) * 1e3
@@ -73,7 +75,7 @@ async def start_costs(method: StartMethod, repeats: int) -> tuple[float, float]:
     return first_ms, statistics.median(replace_ms)
 
 
-async def round_trips(pool: ProcessCoveragePool, request: CoverageRequest, n: int) -> list[float]:
+async def round_trips(pool: CoveragePool, request: CoverageRequest, n: int) -> list[float]:
     out = []
     for _ in range(n):
         t0 = time.perf_counter()
@@ -109,8 +111,9 @@ async def main(seconds: float, n_rows: int) -> None:
     print(f"load average at start: {os.getloadavg()}")
     print("\n| start method | first start ms | replacement after SIGKILL ms (median of 3) |")
     print("|---|---|---|")
-    for method in ("forkserver", "fork", "spawn"):
-        first, again = await start_costs(method, 3)  # type: ignore[arg-type]
+    methods: tuple[StartMethod, ...] = ("process", "forkserver", "fork", "spawn")
+    for method in methods:
+        first, again = await start_costs(method, 3)
         print(f"| {method} | {first:.0f} | {again:.0f} |")
 
     request = ethogram(n_rows)
@@ -118,7 +121,7 @@ async def main(seconds: float, n_rows: int) -> None:
     for _ in range(20):
         compute_nu_bar(request)
     inline_ms = (time.perf_counter() - t0) / 20 * 1e3
-    pool = ProcessCoveragePool()
+    pool = coverage_pool(CoverageSettings(worker_nice=0))
     await pool.start()
     trips = await round_trips(pool, request, 200)
     print(

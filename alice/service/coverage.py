@@ -1,38 +1,37 @@
 """Average rough coverage ν̄ computed in a worker process, off the control path.
 
 At each episode end the learner hands its ethogram (a ``CoverageRequest``: plain data) to a
-``CoverageUpdater``. The updater runs ``compute_nu_bar`` in a ``ProcessCoveragePool`` (one
-worker process behind a ``concurrent.futures.ProcessPoolExecutor``) and reports a
+``CoverageUpdater``. The updater runs ``compute_nu_bar`` in a ``CoveragePool`` (one worker
+process; ``coverage_pool`` builds the one the settings name) and reports a
 ``CoverageOutcome`` through a callback; until then the controller keeps its current ν̄.
 
 * At most one computation per controller key is in flight. A request that arrives while one
   runs waits in a single slot; a newer one replaces it (the older is reported SUPERSEDED).
   Outcomes for one key are delivered in submission order.
-* A worker that dies (``BrokenProcessPool``) is replaced at once and the update is retried
+* A worker that dies (``CoverageWorkerError``) is replaced at once and the update is retried
   up to ``retries`` times, then skipped with a logged reason. A computation that overruns
   ``timeout_s`` has its worker killed and replaced, and is skipped (it would overrun again).
-* Start method: ``forkserver`` by default. ``fork`` starts a worker in ~10 ms but forks a
-  parent that by then runs Zenoh, OpenCV and executor threads (unsafe: a child can inherit a
-  lock held by a thread that no longer exists); ``spawn`` is safe but costs ~0.4 s per
-  worker (421 ms first, 436 ms per replacement in docs/BENCHMARKS.md), paid again on every
-  replacement. The fork server costs ~0.4 s once (at prewarm,
-  before the daemon reports READY) and ~30 ms per replacement (``benchmarks/bench_coverage.py``).
-  The fork server and its worker import only what ν̄ needs (``coverage_worker.WORKER_MODULES``:
-  numpy and the rough-set code, no pydantic, OpenCV, Zenoh or web stack); the worker's first
-  submit, which waits for the server, runs on a thread so the event loop never waits for it.
+* Start method: ``process`` by default — one plain child process,
+  ``python -m alice.service.coverage_worker``, speaking length-prefixed frames over its
+  stdin and stdout (``alice.service.coverage_process``): one process in the daemon's tree,
+  no multiprocessing, no fork server, no resource tracker. It exits at the end of its stdin,
+  so even a SIGKILLed daemon leaves no worker behind. Its start (an interpreter and numpy,
+  ~0.3 s on a PC) is paid before READY and again only when a worker dies or hangs.
+  ``forkserver``, ``fork`` and ``spawn`` run the worker in a ``ProcessPoolExecutor`` instead
+  (``alice.service.coverage_mp``, kept for existing configurations): a fork server
+  replaces a dead worker in ~30 ms instead of an interpreter start but adds the fork server
+  and multiprocessing's resource tracker (≈ 20 MiB PSS); ``fork`` forks a parent that runs
+  Zenoh, OpenCV and executor threads (unsafe: a child can inherit a lock held by a thread
+  that no longer exists); ``spawn`` pays ~0.4 s per worker (docs/BENCHMARKS.md).
+* Every worker first computes ``WARM_UP_REQUEST``, shaped like an episode's ethogram, before
+  the daemon reports READY, so its memory settles before the first real update.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
-import multiprocessing
-import os
-import signal
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Literal, Protocol
@@ -42,12 +41,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from alice.clock import Clock, MonotonicClock
 from alice.errors import AliceError
-from alice.learning.rough_sets import CoverageRequest, CoverageResult, compute_nu_bar
-from alice.service.coverage_worker import WORKER_MODULES, worker_init
+from alice.learning.rough_sets import CoverageRequest, CoverageResult
 
 log = logging.getLogger(__name__)
 
-StartMethod = Literal["forkserver", "fork", "spawn"]
+StartMethod = Literal["process", "forkserver", "fork", "spawn"]
 
 
 class CoverageSettings(BaseModel):
@@ -55,7 +53,11 @@ class CoverageSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    start_method: StartMethod = Field(default="forkserver", description="how the worker is started")
+    start_method: StartMethod = Field(
+        default="process",
+        description="how the worker is started: process (one plain child process), or a"
+        " multiprocessing pool's forkserver, fork or spawn (two more processes)",
+    )
     timeout_s: float = Field(default=5.0, gt=0.0, le=600.0, description="limit for one computation")
     retries: int = Field(default=1, ge=0, le=3, description="re-runs after a worker died")
     worker_nice: int = Field(
@@ -104,18 +106,6 @@ class CoverageComputer(Protocol):
     async def compute(self, request: CoverageRequest, timeout_s: float) -> CoverageResult: ...
 
 
-def _context(start_method: StartMethod) -> multiprocessing.context.BaseContext:
-    context = multiprocessing.get_context(start_method)
-    if start_method == "forkserver":
-        # Workers fork from a server that already imported numpy and the rough-set code,
-        # and nothing else the daemon has (pydantic, OpenCV, Zenoh, the API): ν̄ needs none.
-        # Each worker also re-runs the parent's main script (as __mp_main__); CPython 3.11's
-        # "__main__" preload never applies (it looks for a 'main_path' key that is not
-        # there), so the modules a main script imports are preloaded by name instead.
-        context.set_forkserver_preload(list(WORKER_MODULES))
-    return context
-
-
 WARM_UP_TAG = "warm-up"  # the tag of the start-up's own request
 
 
@@ -129,126 +119,32 @@ def _warm_up_request(n_rows: int = 64) -> CoverageRequest:
     return CoverageRequest(rows, tag=WARM_UP_TAG)
 
 
-_WARM_UP = _warm_up_request()
+WARM_UP_REQUEST = _warm_up_request()
 
 
-class ProcessCoveragePool:
-    """One worker process running ``compute_nu_bar``; replaced whenever it breaks."""
-
-    def __init__(
-        self,
-        start_method: StartMethod = "forkserver",
-        shutdown_grace_s: float = 2.0,
-        *,
-        nice: int = 0,
-    ) -> None:
-        self.start_method: StartMethod = start_method
-        self.nice = nice
-        self.shutdown_grace_s = shutdown_grace_s
-        self._pool: ProcessPoolExecutor | None = None
-        self._worker_pid: int | None = None
-        self._generation = 0
-        self._launches = 0
-        self._lock = asyncio.Lock()
+class CoveragePool(CoverageComputer, Protocol):
+    """One worker process for ν̄, as the daemon holds it."""
 
     @property
-    def worker_pid(self) -> int | None:
-        """The worker's process id (known once started)."""
-        return self._worker_pid
+    def worker_pid(self) -> int | None: ...
 
     @property
-    def restarts(self) -> int:
-        """How many times a broken or hung worker was replaced (every start after the first)."""
-        return max(0, self._launches - 1)
+    def restarts(self) -> int: ...
 
-    async def start(self) -> None:
-        """Start the worker and run a warm-up job so the first real update pays no start-up."""
-        async with self._lock:
-            if self._pool is None:
-                await self._launch()
+    async def start(self) -> None: ...
 
-    async def _launch(self) -> None:
-        pool = ProcessPoolExecutor(
-            max_workers=1,
-            mp_context=_context(self.start_method),
-            initializer=worker_init,
-            initargs=(self.nice,),
-        )
-        self._launches += 1
-        loop = asyncio.get_running_loop()
-        try:
-            # The first submit starts the worker and waits until it is forked (the whole
-            # fork server start-up the first time): on a thread, never on the control loop.
-            first = await asyncio.to_thread(pool.submit, os.getpid)
-            self._worker_pid = await asyncio.wrap_future(first)
-            await loop.run_in_executor(pool, compute_nu_bar, _WARM_UP)
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-        self._pool = pool
-        self._generation += 1
+    async def aclose(self) -> None: ...
 
-    async def compute(self, request: CoverageRequest, timeout_s: float) -> CoverageResult:
-        """ν̄ of ``request`` from the worker, within ``timeout_s``."""
-        try:
-            await self.start()
-        except BrokenProcessPool:  # the new worker died while starting: try again next time
-            raise CoverageWorkerError(
-                "a new coverage worker process died while starting; another one is started"
-                " for the next computation"
-            ) from None
-        pool, generation = self._pool, self._generation
-        assert pool is not None
-        loop = asyncio.get_running_loop()
-        try:
-            future = loop.run_in_executor(pool, compute_nu_bar, request)
-            return await asyncio.wait_for(future, timeout_s)
-        except BrokenProcessPool:
-            await self._replace(generation)
-            raise CoverageWorkerError(
-                "the coverage worker process died during the computation; a new one was started"
-            ) from None
-        except TimeoutError:
-            self._kill_worker(generation)
-            await self._replace(generation)
-            raise CoverageTimeoutError(
-                f"the coverage computation took longer than {timeout_s:g} s; the worker was"
-                " killed and replaced (raise coverage.timeout_s if episodes are this large)"
-            ) from None
 
-    def _kill_worker(self, generation: int) -> None:
-        if generation == self._generation and self._worker_pid is not None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(self._worker_pid, signal.SIGKILL)
+def coverage_pool(settings: CoverageSettings) -> CoveragePool:
+    """The worker ``settings.start_method`` names, at ``settings.worker_nice`` (not started)."""
+    if settings.start_method == "process":
+        from alice.service.coverage_process import CoverageProcess
 
-    async def _replace(self, generation: int) -> None:
-        async with self._lock:
-            if generation != self._generation or self._pool is None:
-                return  # someone else already replaced it (or we are closing)
-            old, self._pool = self._pool, None
-            old.shutdown(wait=False, cancel_futures=True)
-            dead = self._worker_pid
-            try:
-                await self._launch()
-            except BrokenProcessPool:  # left to start() at the next computation
-                log.warning("coverage worker %s: its replacement died while starting", dead)
-                return
-            log.warning("coverage worker %s replaced (restart %d)", dead, self.restarts)
+        return CoverageProcess(nice=settings.worker_nice)
+    from alice.service.coverage_mp import ProcessCoveragePool  # multiprocessing: only then
 
-    async def aclose(self) -> None:
-        """Stop the worker; a computation still running after a short grace is killed."""
-        async with self._lock:
-            pool, self._pool = self._pool, None
-            if pool is None:
-                return
-            waiting = asyncio.ensure_future(
-                asyncio.to_thread(pool.shutdown, wait=True, cancel_futures=True)
-            )
-            try:
-                await asyncio.wait_for(asyncio.shield(waiting), self.shutdown_grace_s)
-            except TimeoutError:
-                self._kill_worker(self._generation)
-                await waiting
+    return ProcessCoveragePool(settings.start_method, nice=settings.worker_nice)
 
 
 OutcomeSink = Callable[[CoverageOutcome], None]

@@ -52,7 +52,7 @@ from alice.messages import Frame
 from alice.service.api_hosting import ApiHost, start_api
 from alice.service.control_step import ControlStep, ServoFeedback, servo_speeds
 from alice.service.controller_bank import ControllerBank
-from alice.service.coverage import ProcessCoveragePool
+from alice.service.coverage import CoveragePool, coverage_pool
 from alice.service.episode_ends import EpisodeEnds
 from alice.service.fault_log import StageWarnings
 from alice.service.frame_intake import FrameIntake
@@ -88,7 +88,7 @@ class TaskGraph:
         settings: AliceSettings,
         devices: Devices,
         telemetry: TelemetrySink,
-        pool: ProcessCoveragePool,
+        pool: CoveragePool,
         notifier: SystemdNotifier,
         *,
         stop: asyncio.Event | None = None,
@@ -312,7 +312,7 @@ async def run_daemon(
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop, sig.name)
-    pool = ProcessCoveragePool(settings.coverage.start_method, nice=settings.coverage.worker_nice)
+    pool = coverage_pool(settings.coverage)
     graph: TaskGraph | None = None
     report: ShutdownReport | None = None
     cv2.setNumThreads(settings.vision.opencv_threads)

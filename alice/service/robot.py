@@ -35,7 +35,7 @@ from alice.histogram import Histogram
 from alice.latest import Latest
 from alice.messages import Frame
 from alice.service.controller_bank import ControllerBank
-from alice.service.coverage import CoverageUpdater, ProcessCoveragePool
+from alice.service.coverage import CoveragePool, CoverageUpdater
 from alice.service.gc_pauses import GcPauses
 from alice.service.metrics import FRAME_TO_COMMAND_BUCKETS_S, LOCATE_BUCKETS_S, robot_metrics
 from alice.service.target_stage import PreparedTemplate, TargetStage
@@ -145,7 +145,7 @@ class RobotParts:
     camera: Camera
     link: SerialLink
     telemetry: TelemetrySink
-    pool: ProcessCoveragePool
+    pool: CoveragePool
     updater: CoverageUpdater
     frames: Latest[Frame]
     loop: LoopState

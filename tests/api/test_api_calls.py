@@ -49,7 +49,7 @@ from alice.api.crossing import LoopCrossingControl
 from alice.api.ipc import ControlEndpoint, RemoteControl
 from alice.control import ControlRejectedError, Region
 from alice.devices import open_devices
-from alice.service.coverage import ProcessCoveragePool
+from alice.service.coverage import coverage_pool
 from alice.service.daemon import TaskGraph
 from alice.service.notify import SystemdNotifier
 from alice.service.robot import Robot
@@ -128,7 +128,7 @@ async def robot(tmp_path: Path) -> AsyncIterator[Robot]:
             "store": {"directory": str(tmp_path / "state"), "load_at_start": False},
         }
     )
-    pool = ProcessCoveragePool(settings.coverage.start_method)  # never started: no episodes
+    pool = coverage_pool(settings.coverage)  # never started: no episodes
     async with (
         open_devices(settings) as devices,
         telemetry_sink(settings.telemetry) as telemetry,

@@ -22,7 +22,7 @@ from pydantic import SecretStr
 from alice.api.app import build_server, create_app
 from alice.api.models import ApiSettings
 from alice.devices import open_devices
-from alice.service.coverage import ProcessCoveragePool
+from alice.service.coverage import coverage_pool
 from alice.service.daemon import TaskGraph
 from alice.service.notify import SystemdNotifier
 from alice.service.settings import AliceSettings
@@ -54,7 +54,7 @@ async def real(tmp_path: Path) -> AsyncIterator[RealRobot]:
     api = ApiSettings(
         port=0, token=SecretStr(TOKEN), snapshot_max_age_s=0.0, template_upload_interval_s=0.0
     )
-    pool = ProcessCoveragePool(settings.coverage.start_method)  # never started: no episodes
+    pool = coverage_pool(settings.coverage)  # never started: no episodes
     async with (
         open_devices(settings) as devices,
         telemetry_sink(settings.telemetry) as telemetry,

@@ -34,7 +34,7 @@ from alice.api.listen import bind_api_socket
 from alice.api.models import ApiSettings
 from alice.api.process import ApiProcess
 from alice.devices import open_devices
-from alice.service.coverage import ProcessCoveragePool
+from alice.service.coverage import coverage_pool
 from alice.service.daemon import TaskGraph
 from alice.service.notify import SystemdNotifier
 from alice.service.robot import Robot
@@ -67,7 +67,7 @@ async def served(tmp_path: Path) -> AsyncIterator[Served]:
     api = ApiSettings(
         port=0, token=SecretStr(TOKEN), template_upload_interval_s=0.0, process_nice=0
     )
-    pool = ProcessCoveragePool(settings.coverage.start_method)
+    pool = coverage_pool(settings.coverage)
     async with (
         open_devices(settings) as devices,
         telemetry_sink(settings.telemetry) as telemetry,

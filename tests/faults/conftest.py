@@ -355,7 +355,7 @@ class AliceService:
 
     def kill(self) -> None:
         """SIGKILL the daemon (no clean-up at all), reap it, then SIGKILL what is left of its
-        process group (the coverage fork server and worker), as systemd does with the rest
+        process group (the coverage worker, any API child), as systemd does with the rest
         of the unit's cgroup once the main process died."""
         if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()

@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 
 from alice.learning.rough_sets import CoverageRequest, CoverageResult, compute_nu_bar
-from alice.service import coverage
-from alice.service.coverage import CoverageWorkerError, ProcessCoveragePool
+from alice.service import coverage, coverage_mp
+from alice.service.coverage import CoverageWorkerError
+from alice.service.coverage_mp import ProcessCoveragePool
+from alice.service.coverage_process import CoverageProcess, worker_command
 from alice.service.store import LoadStatus, NpzTableStore
 from tests.faults.conftest import AliceService, ServiceFactory, wait_until
 
@@ -150,7 +152,7 @@ async def test_replacement_dying_while_starting_is_a_worker_death(
 ) -> None:
     flag = tmp_path / "die"
     monkeypatch.setenv(DIE_FLAG, str(flag))
-    monkeypatch.setattr(coverage, "compute_nu_bar", _dies_on_warm_up)
+    monkeypatch.setattr(coverage_mp, "compute_nu_bar", _dies_on_warm_up)
     pool = ProcessCoveragePool("fork")  # the child has this test module and the patch
     request = CoverageRequest(np.array([[0.0, 1.0, 2.0, 0.5], [1.0, 4.0, 0.0, 1.0]]))
     expected = compute_nu_bar(request).nu_bar
@@ -169,6 +171,45 @@ async def test_replacement_dying_while_starting_is_a_worker_death(
         flag.unlink()
         result = await pool.compute(request, 10.0)
         assert result.nu_bar == expected
+        assert pool.worker_pid not in (None, first)
+        assert pool.restarts == 3  # two replacements that died starting, one that lives
+    finally:
+        await pool.aclose()
+
+
+# The same for the default worker (a plain process): a wrapper that exits while the flag file
+# exists, else becomes the worker. Mutant tried: _replace lets the replacement's
+# CoverageWorkerError escape -> the first compute says "died while starting" -> fails.
+DIES_WHILE_FLAGGED = """
+import os, sys
+if os.path.exists(sys.argv[1]):
+    sys.exit(1)
+os.execv(sys.executable, [sys.executable, *sys.argv[2:]])
+"""
+
+
+async def test_process_replacement_dying_while_starting_is_a_worker_death(
+    tmp_path: Path,
+) -> None:
+    flag = tmp_path / "die"
+    wrapper = tmp_path / "dies_while_flagged.py"
+    wrapper.write_text(DIES_WHILE_FLAGGED, encoding="utf-8")
+    command = [worker_command()[0], str(wrapper), str(flag), *worker_command()[1:]]
+    pool = CoverageProcess(command=command)
+    request = CoverageRequest(np.array([[0.0, 1.0, 2.0, 0.5], [1.0, 4.0, 0.0, 1.0]]))
+    expected = compute_nu_bar(request).nu_bar
+    try:
+        await pool.start()
+        first = pool.worker_pid
+        assert first is not None
+        flag.touch()
+        os.kill(first, signal.SIGKILL)
+        with pytest.raises(CoverageWorkerError, match="died during the computation"):
+            await pool.compute(request, 10.0)
+        with pytest.raises(CoverageWorkerError, match="died while starting"):
+            await pool.compute(request, 10.0)
+        flag.unlink()
+        assert (await pool.compute(request, 10.0)).nu_bar == expected
         assert pool.worker_pid not in (None, first)
         assert pool.restarts == 3  # two replacements that died starting, one that lives
     finally:

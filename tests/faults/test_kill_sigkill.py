@@ -95,8 +95,8 @@ def test_sigkill_at_random_moments_never_loses_saved_tables(
     overrides = {
         "learning": {"t_min": T_MIN_STEPS, "t_max": T_MAX_STEPS},
         "loop": {"controller": CONTROLLER},
-        # fork, not the default fork server: one interpreter start less per run (the
-        # coverage worker has nothing to do with saving; the other rows use the default)
+        # fork, not the default plain worker process: one interpreter start less per run
+        # (the coverage worker has nothing to do with saving; the other rows use the default)
         "coverage": {"start_method": "fork"},
     }
     store_dir = tmp_path / "state"

@@ -19,7 +19,7 @@ import pytest
 
 from alice.clock import ManualClock
 from alice.devices import open_devices
-from alice.service.coverage import ProcessCoveragePool
+from alice.service.coverage_process import CoverageProcess
 from alice.service.daemon import TaskGraph
 from alice.service.fault_log import RepeatedFaults
 from alice.service.notify import SystemdNotifier
@@ -72,7 +72,7 @@ async def test_a_step_raising_on_every_frame_logs_one_traceback_and_a_count(
             settings,
             devices,
             NullTelemetry(),
-            ProcessCoveragePool(),
+            CoverageProcess(),
             SystemdNotifier(None),
             stop=stop,
         )

@@ -1,4 +1,9 @@
-"""The coverage worker: real worker processes, killed and hung on purpose."""
+"""The coverage worker: real worker processes, killed and hung on purpose.
+
+The updater's tests run on the default worker (``process``: one plain child process) and on
+the multiprocessing pool (``forkserver``) the other start methods use. The plain worker's
+own behaviours (its pipe protocol, names, signals) are in ``test_coverage_process.py``.
+"""
 
 from __future__ import annotations
 
@@ -15,11 +20,14 @@ import pytest
 from alice.learning.rough_sets import CoverageRequest, CoverageVariant, Probe, compute_nu_bar
 from alice.service.coverage import (
     CoverageOutcome,
+    CoveragePool,
     CoverageSettings,
     CoverageUpdater,
-    ProcessCoveragePool,
+    StartMethod,
     UpdateStatus,
+    coverage_pool,
 )
+from alice.service.coverage_process import CoverageProcess
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -58,9 +66,13 @@ async def gone(pid: int, within_s: float = 10.0) -> bool:
     return False
 
 
-@pytest.fixture
-async def pool() -> AsyncIterator[ProcessCoveragePool]:
-    p = ProcessCoveragePool()
+def pool_of(start_method: StartMethod, nice: int = 0) -> CoveragePool:
+    return coverage_pool(CoverageSettings(start_method=start_method, worker_nice=nice))
+
+
+@pytest.fixture(params=["process", "forkserver"])
+async def pool(request: pytest.FixtureRequest) -> AsyncIterator[CoveragePool]:
+    p = pool_of(request.param)
     await p.start()
     yield p
     await p.aclose()
@@ -85,9 +97,9 @@ class Outcomes:
         return self.items
 
 
-@pytest.mark.parametrize("start_method", ["forkserver", "fork", "spawn"])
-async def test_worker_computes_what_the_hand_calculation_says(start_method: str) -> None:
-    p = ProcessCoveragePool(start_method)  # type: ignore[arg-type]
+@pytest.mark.parametrize("start_method", ["process", "forkserver", "fork", "spawn"])
+async def test_worker_computes_what_the_hand_calculation_says(start_method: StartMethod) -> None:
+    p = pool_of(start_method)
     try:
         await p.start()
         assert p.worker_pid is not None and p.worker_pid != os.getpid()
@@ -102,8 +114,10 @@ async def test_worker_computes_what_the_hand_calculation_says(start_method: str)
     assert objects.nu_bar == pytest.approx(1 / 2)
 
 
-async def test_the_worker_runs_below_the_control_loops_priority() -> None:
-    p = ProcessCoveragePool("forkserver", nice=7)
+@pytest.mark.parametrize("start_method", ["process", "forkserver"])
+async def test_the_worker_runs_below_the_control_loops_priority(start_method: StartMethod) -> None:
+    # mutant (process): the worker ignores --nice -> its nice is the test's own -> fails
+    p = pool_of(start_method, nice=7)
     try:
         await p.start()
         assert p.worker_pid is not None
@@ -114,7 +128,7 @@ async def test_the_worker_runs_below_the_control_loops_priority() -> None:
 
 
 async def test_killed_worker_is_replaced_and_the_update_retried(
-    pool: ProcessCoveragePool,
+    pool: CoveragePool,
 ) -> None:
     outcomes = Outcomes()
     updater = CoverageUpdater(pool, outcomes, CoverageSettings(timeout_s=60, retries=1))
@@ -138,7 +152,7 @@ async def test_killed_worker_is_replaced_and_the_update_retried(
 
 
 async def test_without_retries_a_killed_update_is_skipped_with_a_reason(
-    pool: ProcessCoveragePool,
+    pool: CoveragePool,
 ) -> None:
     outcomes = Outcomes()
     updater = CoverageUpdater(pool, outcomes, CoverageSettings(timeout_s=60, retries=0))
@@ -157,7 +171,7 @@ async def test_without_retries_a_killed_update_is_skipped_with_a_reason(
 
 
 async def test_an_overrunning_update_is_killed_skipped_and_the_next_succeeds(
-    pool: ProcessCoveragePool,
+    pool: CoveragePool,
 ) -> None:
     outcomes = Outcomes()
     # 2 M rows take seconds in the worker (pickling alone ~0.1 s); 20 ms cannot suffice.
@@ -176,7 +190,7 @@ async def test_an_overrunning_update_is_killed_skipped_and_the_next_succeeds(
 
 
 async def test_newer_episodes_supersede_waiting_ones_and_order_is_kept(
-    pool: ProcessCoveragePool,
+    pool: CoveragePool,
 ) -> None:
     outcomes = Outcomes()
     updater = CoverageUpdater(pool, outcomes, CoverageSettings(timeout_s=60))
@@ -200,7 +214,7 @@ async def test_newer_episodes_supersede_waiting_ones_and_order_is_kept(
 
 
 async def test_caller_keeps_its_nu_bar_until_the_result_arrives(
-    pool: ProcessCoveragePool,
+    pool: CoveragePool,
 ) -> None:
     held = {"nu_bar": 0.25}
 
@@ -216,7 +230,7 @@ async def test_caller_keeps_its_nu_bar_until_the_result_arrives(
 
 
 async def test_a_failing_outcome_handler_does_not_stop_later_updates(
-    pool: ProcessCoveragePool,
+    pool: CoveragePool,
 ) -> None:
     seen: list[int] = []
 
@@ -236,10 +250,10 @@ async def test_a_failing_outcome_handler_does_not_stop_later_updates(
 
 POOL_SCRIPT = """
 import asyncio, sys
-from alice.service.coverage import ProcessCoveragePool
+from alice.service.coverage import CoverageSettings, coverage_pool
 
 async def main():
-    pool = ProcessCoveragePool(sys.argv[1])
+    pool = coverage_pool(CoverageSettings(start_method=sys.argv[1]))
     await pool.start()
     print(pool.worker_pid, flush=True)
     await asyncio.sleep(60)
@@ -249,7 +263,8 @@ if __name__ == "__main__":
 """
 
 
-@pytest.mark.parametrize("start_method", ["forkserver", "fork"])
+# mutant (process): the worker keeps waiting at the end of its stdin -> never gone -> fails
+@pytest.mark.parametrize("start_method", ["process", "forkserver", "fork"])
 async def test_the_worker_exits_when_the_daemon_is_killed(
     tmp_path: Path, start_method: str
 ) -> None:
@@ -267,7 +282,7 @@ async def test_the_worker_exits_when_the_daemon_is_killed(
 
 
 async def test_close_stops_a_busy_worker() -> None:
-    p = ProcessCoveragePool(shutdown_grace_s=0.1)
+    p = CoverageProcess(shutdown_grace_s=0.1)
     await p.start()
     pid = p.worker_pid
     assert pid is not None

@@ -1,15 +1,17 @@
 """What the running daemon's processes have imported: a lean tree on the robot.
 
-``alice run --sim`` runs as a real process tree (daemon, API child, coverage fork server and
-worker, resource tracker). Each process of it is asked for its ``sys.modules`` while it runs:
-a ``sitecustomize`` module, put on ``PYTHONPATH`` by this test only, makes every Python of
-the tree write ``sorted(sys.modules)`` to ``<dir>/<pid>.modules`` on SIGUSR2 (Python runs
-``sitecustomize`` at start-up, before the program; nothing in alice knows about it).
+``alice run --sim`` runs as a real process tree: the daemon, its API child and its coverage
+worker (one plain process, ``python -m alice.service.coverage_worker``: no multiprocessing
+fork server, no resource tracker). Each process of it is asked for its ``sys.modules``
+while it runs: a ``sitecustomize`` module, put on ``PYTHONPATH`` by this test only, makes
+every Python of the tree write ``sorted(sys.modules)`` to ``<dir>/<pid>.modules`` on SIGUSR2
+(Python runs ``sitecustomize`` at start-up, before the program; nothing in alice knows
+about it).
 
 Issue 24: the daemon imports none of fastapi, starlette, scipy, matplotlib, rich, mcap or
-foxglove; the coverage worker and its fork server only what ν̄ needs (numpy and the
-rough-set code: no pydantic, OpenCV, Zenoh or web stack); the API process only the API
-(no OpenCV, Zenoh, scipy or matplotlib).
+foxglove, nor multiprocessing's pool, fork server or resource tracker; the coverage worker
+only what ν̄ needs (numpy and the rough-set code: no pydantic, OpenCV, Zenoh, web stack or
+multiprocessing); the API process only the API (no OpenCV, Zenoh, scipy or matplotlib).
 """
 
 from __future__ import annotations
@@ -45,9 +47,22 @@ if _dir:
     signal.signal(signal.SIGUSR2, _dump)
 '''
 
-NEVER_IN_DAEMON = ("fastapi", "starlette", "scipy", "matplotlib", "rich", "mcap", "foxglove")
+NEVER_IN_DAEMON = (
+    "fastapi",
+    "starlette",
+    "scipy",
+    "matplotlib",
+    "rich",
+    "mcap",
+    "foxglove",
+    # the coverage worker is a plain process: no ProcessPoolExecutor and what it brings
+    "concurrent.futures.process",
+    "multiprocessing.forkserver",
+    "multiprocessing.resource_tracker",
+)
 NEVER_IN_COVERAGE = (
     *NEVER_IN_DAEMON,
+    "multiprocessing",
     "uvicorn",
     "pydantic",
     "pydantic_core",
@@ -105,12 +120,14 @@ def roles(root: int) -> dict[str, list[int]]:
             continue
         if "alice.api.child" in words:
             role = "api"
+        elif "alice.service.coverage_worker" in words:
+            role = "coverage worker"
         elif "multiprocessing.resource_tracker" in words:
             role = "resource tracker"
         elif "multiprocessing.forkserver" in words:
             # a worker forked by the server keeps the server's command line
             server = "multiprocessing.forkserver" in parent_words
-            role = "coverage worker" if server else "fork server"
+            role = "forked coverage worker" if server else "fork server"
         else:
             role = words
         found.setdefault(role, []).append(pid)
@@ -196,12 +213,17 @@ def tree(running_daemon: tuple[int, Path]) -> dict[str, list[int]]:
     return tree_of(running_daemon[0])
 
 
-def test_one_fork_server_one_worker_one_api_process(tree: dict[str, list[int]]) -> None:
-    assert len(tree.get("fork server", [])) == 1, tree
-    assert len(tree.get("coverage worker", [])) == 1, tree
-    assert len(tree.get("api", [])) == 1, tree
-    # the worker carries the server's command line; its name tells them apart in ps and top
+def test_the_tree_is_the_daemon_one_coverage_worker_and_one_api_process(
+    tree: dict[str, list[int]],
+) -> None:
+    # mutant: [coverage] start_method defaults to "forkserver" again -> a fork server, a
+    # forked worker and a resource tracker appear -> fails
+    assert sorted(tree) == ["api", "coverage worker", "daemon"], tree
+    assert len(tree["coverage worker"]) == 1, tree
+    assert len(tree["api"]) == 1, tree
+    assert "fork server" not in tree and "resource tracker" not in tree, tree
     worker = tree["coverage worker"][0]
+    assert ppid(worker) == tree["daemon"][0]  # the daemon's own child, nothing in between
     assert Path(f"/proc/{worker}/comm").read_text(encoding="ascii").strip() == "alice-coverage"
 
 
@@ -215,12 +237,11 @@ def test_the_daemon_imports_no_web_stack_plots_or_monitor(
     assert imported(daemon, NEVER_IN_DAEMON) == []
 
 
-@pytest.mark.parametrize("role", ["fork server", "coverage worker"])
-def test_the_coverage_processes_import_only_what_nu_bar_needs(
-    role: str, running_daemon: tuple[int, Path], tree: dict[str, list[int]]
+def test_the_coverage_worker_imports_only_what_nu_bar_needs(
+    running_daemon: tuple[int, Path], tree: dict[str, list[int]]
 ) -> None:
-    assert role in tree, tree
-    modules = modules_of(tree[role][0], running_daemon[1])
+    assert "coverage worker" in tree, tree
+    modules = modules_of(tree["coverage worker"][0], running_daemon[1])
     assert {"numpy", "alice.learning.rough_sets"} <= modules
     assert imported(modules, NEVER_IN_COVERAGE) == []
 

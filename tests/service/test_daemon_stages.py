@@ -14,7 +14,7 @@ import pytest
 from alice.devices import open_devices
 from alice.errors import DeviceError
 from alice.messages import Frame, Target
-from alice.service.coverage import ProcessCoveragePool
+from alice.service.coverage_process import CoverageProcess
 from alice.service.daemon import TaskGraph
 from alice.service.notify import SystemdNotifier
 from alice.service.settings import load_settings
@@ -41,9 +41,7 @@ async def graph(tmp_path: Path) -> AsyncIterator[TaskGraph]:
     }
     settings = load_settings(environ=env)
     async with open_devices(settings) as devices:
-        g = TaskGraph(
-            settings, devices, NullTelemetry(), ProcessCoveragePool(), SystemdNotifier(None)
-        )
+        g = TaskGraph(settings, devices, NullTelemetry(), CoverageProcess(), SystemdNotifier(None))
         await g.prepare()
         yield g
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from alice.devices import open_devices
-from alice.service.coverage import ProcessCoveragePool
+from alice.service.coverage_process import CoverageProcess
 from alice.service.daemon import TaskGraph
 from alice.service.health_report import HealthReport
 from alice.service.notify import SystemdNotifier
@@ -38,9 +38,7 @@ async def graph(tmp_path: Path) -> AsyncIterator[TaskGraph]:
     }
     settings = load_settings(environ=env)
     async with open_devices(settings) as devices:
-        g = TaskGraph(
-            settings, devices, NullTelemetry(), ProcessCoveragePool(), SystemdNotifier(None)
-        )
+        g = TaskGraph(settings, devices, NullTelemetry(), CoverageProcess(), SystemdNotifier(None))
         await g.prepare()
         yield g
 
