@@ -97,14 +97,24 @@ class CoverageProcess:
         if self._closed:
             raise CoverageWorkerError("the coverage worker has been stopped (the daemon stops)")
         if self._proc is None:
-            self._proc = await self._launch()
+            proc = await self._launch()
+            if self._closed:  # stopped while it started: it must not outlive aclose()
+                await _kill(proc)
+                raise CoverageWorkerError("the coverage worker was stopped while it started")
+            self._proc = proc
         return self._proc
 
     async def _launch(self) -> asyncio.subprocess.Process:
         self._launches += 1
-        proc = await asyncio.create_subprocess_exec(
-            *self.command, stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE
-        )
+        try:
+            proc = await asyncio.create_subprocess_exec(
+                *self.command, stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE
+            )
+        except OSError as exc:
+            raise CoverageWorkerError(
+                f"could not start the coverage worker ({' '.join(self.command)}): {exc}; check"
+                " that the daemon's Python and its venv are intact"
+            ) from None
         try:
             reply = await asyncio.wait_for(_exchange(proc, WARM_UP_REQUEST), self.start_timeout_s)
         except BaseException as exc:
@@ -170,10 +180,14 @@ class CoverageProcess:
         if self._closed:
             return
         try:
-            self._proc = await self._launch()
+            replacement = await self._launch()
         except CoverageWorkerError as exc:
             log.warning("coverage worker %s %s; its replacement failed: %s", broken.pid, why, exc)
             return
+        if self._closed:  # stopped while the replacement started
+            await _kill(replacement)
+            return
+        self._proc = replacement
         log.warning(
             "coverage worker %s %s: replaced by %s (restart %d)",
             broken.pid,

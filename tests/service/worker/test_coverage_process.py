@@ -344,3 +344,41 @@ async def test_a_worker_killed_while_idle_is_a_worker_death_even_once_its_pipe_c
         assert (await p.compute(CoverageRequest(SMALL), timeout_s=30)).n_rows == 4
     finally:
         await p.aclose()
+
+
+async def test_a_worker_that_cannot_be_started_is_a_worker_error() -> None:
+    # mutant: _launch lets the OSError of create_subprocess_exec escape -> fails
+    p = CoverageProcess(command=["/nonexistent/alice-python", "-m", "x"])
+    with pytest.raises(CoverageWorkerError, match="could not start the coverage worker"):
+        await p.start()
+    await p.aclose()
+
+
+def children_running(module: str) -> list[int]:
+    """This process's children whose command line names ``module``."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text(encoding="ascii")
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(stat.rpartition(")")[2].split()[1]) == os.getpid() and module.encode() in cmd:
+            found.append(int(entry))
+    return found
+
+
+async def test_a_close_during_the_start_leaves_no_worker_behind() -> None:
+    # mutant: _ensure_started keeps a worker that finished starting after aclose() ->
+    # a child alice.service.coverage_worker is still running -> fails
+    p = CoverageProcess()
+    starting = asyncio.create_task(p.start())
+    await asyncio.sleep(0.05)  # spawned, importing numpy
+    await p.aclose()
+    with pytest.raises(CoverageWorkerError, match="stopped"):
+        await starting
+    assert p.worker_pid is None
+    await asyncio.sleep(0.2)
+    assert children_running("alice.service.coverage_worker") == []
