@@ -328,8 +328,9 @@ async def run_daemon(
     report: ShutdownReport | None = None
     cv2.setNumThreads(settings.vision.opencv_threads)
     # The coverage worker is another interpreter: it starts while the devices open (on two
-    # cores the two overlap) and is up before READY. The fork server is started by fork +
-    # exec, so the threads Zenoh and OpenCV start meanwhile are not copied into it (with
+    # cores the two overlap) and is up before READY. The default worker (and the fork server
+    # of start_method = "forkserver") is started by fork + exec, so the threads Zenoh and
+    # OpenCV start meanwhile are not copied into it (with
     # [coverage] start_method = "fork" the worker is a bare fork of this process, unsafe
     # once threads run: alice/service/coverage.py says so and keeps it off by default).
     pool_started = asyncio.create_task(pool.start(), name="coverage-start")
