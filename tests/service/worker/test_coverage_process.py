@@ -223,8 +223,15 @@ async def test_a_cancelled_computation_leaves_no_stale_reply() -> None:
     try:
         await p.start()
         first = p.worker_pid
-        busy = asyncio.create_task(p.compute(big_request(), timeout_s=60))
-        await asyncio.sleep(0.3)  # the request is written; the worker computes
+        # Cancel while the exchange is under way (being written or computed): 0.3 s was
+        # enough for the whole exchange on a quiet machine (the test then saw no cancel),
+        # so cancel sooner and, should it still be done, try a bigger request.
+        for rows in (600_000, 2_400_000, 9_600_000):
+            busy = asyncio.create_task(p.compute(big_request(rows), timeout_s=60))
+            await asyncio.sleep(0.05)
+            if not busy.done():
+                break
+            await busy
         busy.cancel()
         with pytest.raises(asyncio.CancelledError):
             await busy
