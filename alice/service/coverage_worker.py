@@ -67,12 +67,11 @@ def serve(requests: BinaryIO, replies: BinaryIO) -> int:
         try:
             _, length = wire.parse_header(header, frozenset({wire.REQUEST}))
             payload = read_exactly(requests, length) or b""
-            request = wire.decode_request(payload)
         except (wire.WireError, EOFError) as exc:
             print(f"alice-coverage: unreadable request, exiting: {exc}", file=sys.stderr)
             return 2  # the stream is out of step: the daemon starts a new worker
-        try:
-            reply = wire.encode_result(compute_nu_bar(request))
+        try:  # the payload was read whole: a bad one is answered, the stream stays in step
+            reply = wire.encode_result(compute_nu_bar(wire.decode_request(payload)))
         except Exception as exc:  # a bad request: the daemon reports it and carries on
             reply = wire.encode_error(f"{type(exc).__name__}: {exc}")
         replies.write(reply)

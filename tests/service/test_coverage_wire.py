@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import pickle
-
 import numpy as np
 import pytest
 
@@ -51,9 +49,40 @@ def test_a_header_that_is_not_a_reply_is_named(header: bytes, match: str) -> Non
 
 
 def test_a_payload_that_is_not_a_result_is_named() -> None:
-    with pytest.raises(wire.WireError, match="holds a dict, not a CoverageResult"):
-        wire.decode_reply(wire.RESULT, pickle.dumps({"nu_bar": 1.0}))
-    with pytest.raises(wire.WireError, match="does not unpickle"):
+    # mutant: _unpack without its try (a raw JSONDecodeError/KeyError escapes) -> fails
+    with pytest.raises(wire.WireError, match="does not hold a CoverageResult"):
+        wire.decode_reply(wire.RESULT, wire._pack({"nu_bar": 1.0}, {}))
+    with pytest.raises(wire.WireError, match="is not JSON \\+ arrays"):
         wire.decode_reply(wire.RESULT, b"\x80\x05garbage")
-    with pytest.raises(wire.WireError, match="not a CoverageRequest"):
-        wire.decode_request(pickle.dumps([1, 2, 3]))
+    with pytest.raises(wire.WireError, match="does not hold a CoverageRequest"):
+        wire.decode_request(wire._pack({"tag": "x"}, {"rows": np.zeros((2, 3))}))
+
+
+def test_a_payload_carries_data_only_never_objects() -> None:
+    # an object array is refused by np.load(allow_pickle=False): no pickle on the pipe
+    import io
+    import json
+    import struct
+
+    head = json.dumps({"fields": {}, "arrays": ["rows"]}).encode()
+    out = io.BytesIO()
+    np.save(out, np.array([object()], dtype=object), allow_pickle=True)
+    payload = struct.pack(">I", len(head)) + head + out.getvalue()
+    with pytest.raises(wire.WireError, match="not JSON \\+ arrays"):
+        wire.decode_request(payload)
+
+
+def test_a_reference_request_and_its_descriptions_survive_the_pipe() -> None:
+    from alice.learning.rough_sets import CoverageVariant
+
+    first = compute_nu_bar(CoverageRequest(ROWS, variant=CoverageVariant.REFERENCE_SUM))
+    request = CoverageRequest(
+        ROWS, variant=CoverageVariant.REFERENCE_SUM, reference=first.lower_descriptions
+    )
+    back = wire.decode_request(wire.encode_request(request)[wire.HEADER.size :])
+    np.testing.assert_array_equal(back.reference, request.reference)
+    result = compute_nu_bar(back)
+    payload = wire.encode_result(result)[wire.HEADER.size :]
+    again = wire.decode_reply(wire.RESULT, payload)
+    assert again == result
+    np.testing.assert_array_equal(again.lower_descriptions, result.lower_descriptions)

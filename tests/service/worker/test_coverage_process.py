@@ -197,11 +197,13 @@ async def test_a_computation_that_raises_is_reported_and_the_worker_lives_on() -
     # death, retried and replaced -> restarts 1, status SKIPPED_WORKER_DIED -> fails
     p = CoverageProcess()
     broken = CoverageRequest(SMALL)
-    object.__setattr__(broken, "rows", np.zeros((3, 2)))  # past the checks: column 3 missing
+    # past the daemon-side checks (column 3 missing); the worker rebuilds the request from the
+    # pipe's data and its check refuses it: an answered error, not a dead worker
+    object.__setattr__(broken, "rows", np.zeros((3, 2)))
     try:
         await p.start()
         pid = p.worker_pid
-        with pytest.raises(CoverageComputationError, match="IndexError"):
+        with pytest.raises(CoverageComputationError, match="EthogramError"):
             await p.compute(broken, timeout_s=30)
         outcomes = Outcomes()
         updater = CoverageUpdater(p, outcomes, CoverageSettings(retries=1))
@@ -209,7 +211,7 @@ async def test_a_computation_that_raises_is_reported_and_the_worker_lives_on() -
         updater.submit("q_learning", 1, CoverageRequest(SMALL))
         first, second = await outcomes.wait_for(2)
         assert (first.status, first.attempts) == (UpdateStatus.FAILED, 1)
-        assert "IndexError" in first.reason
+        assert "EthogramError" in first.reason
         assert second.status is UpdateStatus.DONE
         assert (p.worker_pid, p.restarts) == (pid, 0)
     finally:
