@@ -32,6 +32,7 @@ from alice.experiments.rig.contrast import (
 from alice.experiments.rig.plan import Knobs, RigSpec
 from alice.experiments.rig.score import FloatArray, RigResult, RigTiming
 from alice.experiments.table1 import COLUMNS
+from alice.sim.truth import TRUTH_PERIOD_S
 from alice.learning.params import Algorithm, parse_algorithm
 
 
@@ -191,8 +192,8 @@ def _report_head(command: str, wall_s: float, n_runs: int, n_flagged: int) -> li
         f"({n_flagged} flagged: their daemon missed servo windows or the truth sampler fell "
         "behind).  ",
         "Metric: mean of 1 s window RMS of q = (ex² + ey²)/2 on the TRUE offset sampled every "
-        "20 ms by the sim devices (alice/sim/truth.py), px. Telemetry column: the same metric on "
-        "the daemon's own perceived offsets (its Zenoh state stream).",
+        f"{TRUTH_PERIOD_S * 1e3:g} ms by the sim devices (alice/sim/truth.py), px. Telemetry "
+        "column: the same metric on the daemon's own perceived offsets (its Zenoh state stream).",
         "",
     ]
 
