@@ -32,8 +32,8 @@ from alice.experiments.rig.contrast import (
 from alice.experiments.rig.plan import Knobs, RigSpec
 from alice.experiments.rig.score import FloatArray, RigResult, RigTiming
 from alice.experiments.table1 import COLUMNS
-from alice.sim.truth import TRUTH_PERIOD_S
 from alice.learning.params import Algorithm, parse_algorithm
+from alice.sim.truth import TRUTH_PERIOD_S
 
 
 def _complete_seeds(records: Sequence[RunRecord]) -> list[RunRecord]:
