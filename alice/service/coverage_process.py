@@ -118,6 +118,9 @@ class CoverageProcess:
         try:
             reply = await asyncio.wait_for(_exchange(proc, WARM_UP_REQUEST), self.start_timeout_s)
         except BaseException as exc:
+            if isinstance(exc, _WorkerExitedError):  # it is exiting: let it, for its status
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(proc.wait(), 1.0)
             await _kill(proc)
             if isinstance(exc, _WorkerExitedError):
                 raise CoverageWorkerError(

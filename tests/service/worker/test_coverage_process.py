@@ -180,7 +180,10 @@ async def test_a_worker_that_dies_while_starting_is_a_worker_error(tmp_path: Pat
     # mutant: _launch lets the end of stdout escape as IncompleteReadError -> fails
     p = CoverageProcess(command=fake_worker(tmp_path, "import sys\nsys.exit(3)\n"))
     try:
-        with pytest.raises(CoverageWorkerError, match=r"died while starting \(exit status 3"):
+        # 3, its own status; 255 is what Python 3.11's asyncio reports for a child whose status
+        # its watcher lost (seen once in a fresh-clone CI run)
+        died = r"died while starting \(exit status (3|255);"
+        with pytest.raises(CoverageWorkerError, match=died):
             await p.start()
         # the updater treats it as a death: retried, then skipped with the reason
         outcomes = Outcomes()
